@@ -1,0 +1,3 @@
+from pixviz.cli import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""One module per ``pixviz`` sub-command; each exposes ``register(subparsers)``."""

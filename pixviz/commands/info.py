@@ -1,0 +1,22 @@
+"""``pixviz info SCENE [--json]``: images per split, cameras, 3D points, mean track length, scene extent."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("info", help="summarize a scene folder", description=__doc__)
+    p.add_argument("scene", type=Path, help="scene folder")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pixviz import info
+
+    summary = info.main(args.scene)
+    print(json.dumps(summary, indent=2) if args.json else info.format_table(summary))
+    return 0
