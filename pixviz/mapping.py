@@ -157,10 +157,7 @@ def build_map(scene: Scene, conf: MapConfig, work_dir: Path) -> tuple[pycolmap.R
         pbar.update(1)
 
     n_before = tri.num_points3D()
-    for pid in list(tri.points3D):
-        p = tri.points3D[pid]
-        if p.error > conf.max_reproj_error or p.track.length() < conf.min_track_length:
-            tri.delete_point3D(pid)
+    _filter_observations(tri, conf)
     report = MapReport(
         model_dir=Path(),
         n_images=tri.num_reg_images(),
@@ -170,6 +167,30 @@ def build_map(scene: Scene, conf: MapConfig, work_dir: Path) -> tuple[pycolmap.R
         n_filtered=n_before - tri.num_points3D(),
     )
     return tri, report
+
+
+def _filter_observations(rec: pycolmap.Reconstruction, conf: MapConfig) -> None:
+    """Drop every observation reprojecting worse than ``max_reproj_error``, then points with short tracks."""
+    for img_id, img in rec.images.items():
+        idx = [k for k, p in enumerate(img.points2D) if p.has_point3D()]
+        if not idx:
+            continue
+        uv = np.array([img.points2D[k].xy for k in idx])
+        xyz = np.array([rec.points3D[img.points2D[k].point3D_id].xyz for k in idx])
+        cam = rec.cameras[img.camera_id]
+        X_cam = xyz @ img.cam_from_world().rotation.matrix().T + img.cam_from_world().translation
+        proj = np.asarray(cam.img_from_cam(np.ascontiguousarray(X_cam), check_cheirality=False))
+        err = np.linalg.norm(proj - uv, axis=1)
+        bad = ~(err <= conf.max_reproj_error) | (X_cam[:, 2] <= 0)
+        for k in np.asarray(idx)[bad]:
+            pid = img.points2D[int(k)].point3D_id
+            if rec.points3D[pid].track.length() <= 2:
+                rec.delete_point3D(pid)  # deleting one of two observations leaves no point
+            else:
+                rec.delete_observation(img_id, int(k))
+    for pid in [pid for pid, p in rec.points3D.items() if p.track.length() < conf.min_track_length]:
+        rec.delete_point3D(pid)
+    rec.update_point_3d_errors()
 
 
 def _with_test_images(scene: Scene, tri: pycolmap.Reconstruction) -> pycolmap.Reconstruction:
