@@ -1,0 +1,46 @@
+"""``pixviz localize SCENE CKPT --out RESULTS``: localize the test split and write poses.txt and results.jsonl."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from pixviz.config import add_dataclass_args, dataclass_from_args
+
+SELECT_OPTIONS = ["select", "threshold", "nms", "max_kps", "high_threshold", "low_score", "low_band", "dense_count"]
+PNP_OPTIONS = ["pnp", "reproj_threshold", "iterations", "confidence", "refine"]
+
+
+def add_localization_args(p: argparse.ArgumentParser) -> None:
+    """The selection and PnP options shared by localize, compare, record and view."""
+    from pixviz.pnp import PnPConfig
+    from pixviz.selection import SelectConfig
+
+    add_dataclass_args(p, SelectConfig, only=SELECT_OPTIONS)
+    add_dataclass_args(p, PnPConfig, only=PNP_OPTIONS)
+    p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N (default: auto)")
+
+
+def localization_config(args: argparse.Namespace):
+    from pixviz.localize import LocalizeConfig
+    from pixviz.pnp import PnPConfig
+    from pixviz.selection import SelectConfig
+
+    return LocalizeConfig(select=dataclass_from_args(SelectConfig(), args), pnp=dataclass_from_args(PnPConfig(), args),
+                          device=args.device)
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("localize", help="localize the test split with a checkpoint", description=__doc__)
+    p.add_argument("scene", type=Path)
+    p.add_argument("ckpt", type=Path)
+    p.add_argument("--out", type=Path, required=True, help="results folder")
+    add_localization_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pixviz import localize
+
+    localize.main(localization_config(args), args.scene, args.ckpt, args.out)
+    return 0

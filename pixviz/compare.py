@@ -1,0 +1,70 @@
+"""``pixviz compare``: the paper's comparisons on one scene, one row per selection strategy.
+
+The network runs once per test image; every strategy reuses the same outputs, so the rows differ only in
+which correspondences go to PnP.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pixviz.evaluate import summarize
+from pixviz.localize import LocalizeConfig, localize_all, open_localizer, result_rows
+from pixviz.results import write_results
+from pixviz.scene import load_scene
+from pixviz.selection import STRATEGIES
+
+DEFAULT_SETS = ",".join(STRATEGIES)
+
+
+def main(conf: LocalizeConfig, scene_dir: Path, ckpt: Path, *, sets: list[str],
+         out: Path | None = None) -> dict[str, Any]:
+    """Localize the test split once per strategy in ``sets``.
+
+    Returns:
+        ``{"scene": ..., "strategies": {name: eval summary}}``; with ``out``, each strategy's results folder
+        is written to ``OUT/<name>/``.
+    """
+    scene = load_scene(scene_dir)
+    loc = open_localizer(scene, ckpt, device=conf.device)
+    table: dict[str, Any] = {}
+    for name in sets:
+        sel = dataclasses.replace(conf.select, select=name)
+        results = localize_all(loc, scene.test_names, sel, conf.pnp, desc=f"compare: {name}")
+        rows = result_rows(results, scene)
+        if out is not None:
+            write_results(Path(out) / name, rows)
+        table[name] = summarize(rows)
+        table[name]["median_pnp_ms"] = float(np.median([r.timings["pnp"] for r in results]))
+    return {"scene": str(scene.root), "n_test": len(scene.test_names), "strategies": table}
+
+
+def format_table(result: dict[str, Any]) -> str:
+    strategies = result["strategies"]
+    first = next(iter(strategies.values()))
+    rel = "recall_relative" in first
+    header = ["strategy", "median t", "median R", *first["recall"].keys(), *(["t/extent", "1pct_5deg"] if rel else []),
+              "kps", "inl.ratio", "PnP ms", "bad-class kps"]
+    lines = []
+    for name, s in strategies.items():
+        t = s["median_t_err"]
+        row = [name, "inf" if not np.isfinite(t) else f"{t:.4g}", f"{s['median_r_err_deg']:.3g}",
+               *(f"{100 * v:.0f}%" for v in s["recall"].values())]
+        if rel:
+            row += [f"{s['median_t_err_pct_extent']:.2f}%", f"{100 * s['recall_relative']['1pct_5deg']:.0f}%"]
+        share = s.get("median_share_unreliable")
+        row += [f"{s['median_n_keypoints']:.0f}", f"{s['median_inlier_ratio']:.2f}", f"{s['median_pnp_ms']:.2f}",
+                "-" if share is None else f"{100 * share:.1f}%"]
+        lines.append(row)
+    widths = [max(len(str(x)) for x in col) for col in zip(header, *lines)]
+    fmt = lambda r: "  ".join(str(x).rjust(w) if i else str(x).ljust(w) for i, (x, w) in enumerate(zip(r, widths)))  # noqa: E731
+    out = [f"{result['scene']}: {result['n_test']} test images", fmt(header), fmt(["-" * w for w in widths])]
+    out += [fmt(r) for r in lines]
+    if first.get("median_share_unreliable_image") is not None:
+        out.append(f"(sky/tree/person/car cover {100 * first['median_share_unreliable_image']:.1f}% of the pixels "
+                   f"of a median test image)")
+    return "\n".join(out)

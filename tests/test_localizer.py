@@ -1,0 +1,126 @@
+"""The localizer on oracle predictions (exact scene coordinates), results files and evaluation."""
+
+import json
+
+import numpy as np
+import pycolmap
+import pytest
+
+from pixviz.errors import PixvizError
+from pixviz.evaluate import summarize
+from pixviz.geometry import Pose, unproject
+from pixviz.localizer import Prediction, QueryGT, localize_prediction
+from pixviz.pnp import PnPConfig
+from pixviz.results import read_results, write_results
+from pixviz.selection import SelectConfig
+
+from .helpers import run_cli
+
+CAM = pycolmap.Camera(model="SIMPLE_RADIAL", width=320, height=240, params=[280, 160, 120, -0.05])
+STRIDE = 8
+
+
+def oracle(pose, *, noise=0.0, outliers=0.0, seed=0, heat=None):
+    """Predictions of a perfect network looking at a wavy wall, at stride 8 (optionally corrupted)."""
+    rng = np.random.default_rng(seed)
+    h, w = CAM.height // STRIDE, CAM.width // STRIDE
+    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+    uv = np.stack([(jj + 0.5) * STRIDE, (ii + 0.5) * STRIDE], -1).astype(np.float64)
+    depth = 6 + np.sin(uv[..., 0] / 40) + 0.5 * np.cos(uv[..., 1] / 30)
+    xyz = unproject(CAM, pose, uv.reshape(-1, 2), depth.ravel()).reshape(h, w, 3)
+    xyz += rng.normal(0, noise, xyz.shape)
+    bad = rng.random((h, w)) < outliers
+    xyz[bad] += rng.normal(0, 2.0, (bad.sum(), 3))
+    if heat is None:
+        heat = rng.random((h, w)).astype(np.float32)
+    return Prediction(heat, xyz.astype(np.float32), uv, network_ms=1.0), bad
+
+
+POSE = Pose.look_at([1.0, -0.5, 0.2], [0.0, 0.0, 6.0], up=(0, -1, 0))
+
+
+@pytest.mark.parametrize("strategy", ["pixselect", "high", "low", "dense", "random"])
+def test_oracle_prediction_recovers_pose(strategy):
+    pred, _ = oracle(POSE, noise=0.005, outliers=0.3)
+    sel = SelectConfig(select=strategy, threshold=0.3, nms=1, max_kps=200, low_band=0.2)
+    res = localize_prediction(pred, CAM, sel, PnPConfig(), name="q", gt=QueryGT(pose=POSE))
+    assert res.ok, res.status
+    assert res.t_err < 0.05 and res.r_err_deg < 0.5
+    assert res.n_keypoints == len(res.uv_N2) == len(res.xyz_N3) and 0.5 < res.inlier_ratio < 0.85
+    assert set(res.timings) == {"network", "select", "pnp", "total"}
+    row = res.to_json()
+    json.dumps(row, allow_nan=False)
+    assert row["status"] == "ok" and len(row["pose"]["qvec"]) == 4 and row["select"]["select"] == strategy
+
+
+def test_nothing_passes_threshold_is_a_failed_result():
+    pred, _ = oracle(POSE, heat=np.full((30, 40), 0.2, np.float32))
+    res = localize_prediction(pred, CAM, SelectConfig(threshold=0.9), PnPConfig(), name="q", gt=QueryGT(pose=POSE))
+    assert res.status == "failed: too few keypoints" and res.pose is None and res.t_err == float("inf")
+    assert res.to_json()["t_err"] is None
+
+
+def test_non_finite_output_is_a_failed_result():
+    pred, _ = oracle(POSE)
+    pred.coords_hw3[:] = np.nan
+    res = localize_prediction(pred, CAM, SelectConfig(threshold=0.0), PnPConfig(), gt=QueryGT(pose=POSE))
+    assert res.status == "failed: non-finite output"
+
+
+def test_diagnostics_against_gt_depth_and_classes():
+    pred, _ = oracle(POSE, noise=0.0)
+    H, W = CAM.height, CAM.width
+    # GT depth rendered from the same wall at full resolution (pixel centres at +0.5)
+    jj, ii = np.meshgrid(np.arange(W) + 0.5, np.arange(H) + 0.5)
+    depth = (6 + np.sin(jj / 40) + 0.5 * np.cos(ii / 30)).astype(np.float32)
+    depth[:, : W // 4] = np.inf  # "sky" on the left quarter
+    sem = np.ones((H, W), np.uint8)
+    sem[:, : W // 4] = 0
+    gt = QueryGT(pose=POSE, depth_HW=depth, semantics_HW=sem, class_names={0: "sky", 1: "facade"})
+    res = localize_prediction(pred, CAM, SelectConfig(select="dense"), PnPConfig(), gt=gt)
+    d = res.diagnostics
+    assert d["median_3d_err"] < 0.02  # agrees with GT depth (read at the nearest pixel, half a pixel off)
+    assert d["class_share"]["sky"] == pytest.approx(0.25, abs=0.03) and d["share_unreliable"] == d["class_share"]["sky"]
+    assert d["share_no_depth"] == pytest.approx(0.25, abs=0.03)
+
+
+def _rows():
+    ok = {"name": "a", "status": "ok", "pose": {"qvec": [1, 0, 0, 0], "tvec": [0, 0, 0]}, "t_err": 0.03,
+          "r_err_deg": 1.0, "n_keypoints": 200, "n_inliers": 150, "inlier_ratio": 0.75,
+          "timings": {"network": 10.0, "select": 1.0, "pnp": 2.0, "total": 13.0}, "scene_extent": 10.0}
+    ok2 = {**ok, "name": "b", "t_err": 0.2, "r_err_deg": 3.0}
+    failed = {**ok, "name": "c", "status": "failed: too few keypoints", "pose": None, "t_err": None,
+              "r_err_deg": None, "n_inliers": 0, "inlier_ratio": 0.0}
+    return [ok, ok2, failed]
+
+
+def test_eval_counts_failures_as_infinite():
+    s = summarize(_rows())
+    assert s["n_queries"] == 3 and s["n_failed"] == 1 and s["failures"] == {"failed: too few keypoints": 1}
+    assert s["median_t_err"] == pytest.approx(0.2)  # the failure is the largest error, not dropped
+    assert s["recall"]["5cm_5deg"] == pytest.approx(1 / 3) and s["recall"]["25cm_2deg"] == pytest.approx(1 / 3)
+    assert s["recall"]["50cm_5deg"] == pytest.approx(2 / 3)
+    assert s["recall_relative"]["1pct_5deg"] == pytest.approx(1 / 3)  # 0.03 <= 0.1 but 0.2 > 0.1
+    assert s["median_ms"]["pnp"] == 2.0 and s["median_inlier_ratio"] == 0.75
+    assert summarize(_rows()[2:])["median_t_err"] == float("inf")
+
+
+def test_results_round_trip_and_cli_eval(tmp_path):
+    write_results(tmp_path, _rows())
+    assert read_results(tmp_path) == _rows()
+    poses = (tmp_path / "poses.txt").read_text().splitlines()
+    assert [p.split()[0] for p in poses] == ["a", "b"] and len(poses[0].split()) == 8
+    out = json.loads(run_cli("eval", tmp_path, "--json", check=True).stdout)
+    assert {"n_queries", "median_t_err", "median_r_err_deg", "recall", "median_n_keypoints",
+            "median_inlier_ratio", "median_ms"} <= out.keys()
+    assert set(out["recall"]) == {"5cm_5deg", "10cm_5deg", "25cm_2deg", "50cm_5deg"}
+    assert "recall" in run_cli("eval", tmp_path, check=True).stdout
+
+
+def test_malformed_results_name_file_and_line(tmp_path):
+    (tmp_path / "results.jsonl").write_text(json.dumps(_rows()[0]) + "\n{not json\n")
+    with pytest.raises(PixvizError) as e:
+        read_results(tmp_path)
+    assert e.value.line == 2
+    proc = run_cli("eval", tmp_path)
+    assert proc.returncode == 2 and "results.jsonl:2:" in proc.stderr and "Traceback" not in proc.stderr
