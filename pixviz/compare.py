@@ -16,12 +16,17 @@ from pixviz.evaluate import summarize
 from pixviz.localize import LocalizeConfig, localize_all, open_localizer, result_rows
 from pixviz.results import write_results
 from pixviz.scene import load_scene
-from pixviz.selection import STRATEGIES
+from pixviz.mapping import DATABASE_NAME
+from pixviz.selection import HEATMAP_STRATEGIES
 
-DEFAULT_SETS = ",".join(STRATEGIES)
+DEFAULT_SETS = ",".join(HEATMAP_STRATEGIES) + "[,sift when the scene has a mapping database]"
 
 
-def main(conf: LocalizeConfig, scene_dir: Path, ckpt: Path, *, sets: list[str],
+def default_sets(scene) -> list[str]:
+    return [*HEATMAP_STRATEGIES, *(["sift"] if (scene.root / DATABASE_NAME).is_file() else [])]
+
+
+def main(conf: LocalizeConfig, scene_dir: Path, ckpt: Path, *, sets: list[str] | None = None,
          out: Path | None = None) -> dict[str, Any]:
     """Localize the test split once per strategy in ``sets``.
 
@@ -31,6 +36,7 @@ def main(conf: LocalizeConfig, scene_dir: Path, ckpt: Path, *, sets: list[str],
     """
     scene = load_scene(scene_dir)
     loc = open_localizer(scene, ckpt, device=conf.device)
+    sets = sets or default_sets(scene)
     table: dict[str, Any] = {}
     for name in sets:
         sel = dataclasses.replace(conf.select, select=name)
@@ -40,7 +46,12 @@ def main(conf: LocalizeConfig, scene_dir: Path, ckpt: Path, *, sets: list[str],
             write_results(Path(out) / name, rows)
         table[name] = summarize(rows)
         table[name]["median_pnp_ms"] = float(np.median([r.timings["pnp"] for r in results]))
-    return {"scene": str(scene.root), "n_test": len(scene.test_names), "strategies": table}
+    ckpt_mb = Path(ckpt).stat().st_size / 1e6
+    memory = {"checkpoint_mb": ckpt_mb}
+    if "sift" in sets:
+        memory["sift_descriptors_mb"] = loc.sift.map.nbytes_uint8 / 1e6
+        memory["n_descriptors"] = int(len(loc.sift.map.point_ids_M))
+    return {"scene": str(scene.root), "n_test": len(scene.test_names), "strategies": table, "memory": memory}
 
 
 def format_table(result: dict[str, Any]) -> str:
@@ -64,6 +75,11 @@ def format_table(result: dict[str, Any]) -> str:
     fmt = lambda r: "  ".join(str(x).rjust(w) if i else str(x).ljust(w) for i, (x, w) in enumerate(zip(r, widths)))  # noqa: E731
     out = [f"{result['scene']}: {result['n_test']} test images", fmt(header), fmt(["-" * w for w in widths])]
     out += [fmt(r) for r in lines]
+    mem = result.get("memory", {})
+    if mem:
+        out.append(f"memory: network checkpoint {mem['checkpoint_mb']:.2f} MB"
+                   + (f"; SIFT map {mem['sift_descriptors_mb']:.2f} MB ({mem['n_descriptors']} descriptors, uint8)"
+                      if "sift_descriptors_mb" in mem else ""))
     if first.get("median_share_unreliable_image") is not None:
         out.append(f"(sky/tree/person/car cover {100 * first['median_share_unreliable_image']:.1f}% of the pixels "
                    f"of a median test image)")

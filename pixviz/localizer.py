@@ -16,7 +16,8 @@ import numpy as np
 import pycolmap
 
 from pixviz.geometry import Pose, pose_error, unproject
-from pixviz.pnp import PnPConfig, solve
+from pixviz.errors import PixvizError
+from pixviz.pnp import MIN_POINTS, PnPConfig, solve
 from pixviz.selection import SelectConfig, select
 
 _logger = logging.getLogger(__name__)
@@ -205,6 +206,7 @@ class Localizer:
         self.cache_size = cache_size
         self._cache: dict[str, Prediction] = {}
         self._gt: dict[str, QueryGT] = {}
+        self._sift = None
 
     def prediction(self, name: str) -> Prediction:
         """The network outputs for ``name`` (computed once)."""
@@ -231,12 +233,47 @@ class Localizer:
         return self._gt[name]
 
     def localize(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
-        pred = self.prediction(name)
+        """Localize one image; any error inside becomes a failed result (a query never takes the run down)."""
         try:
+            if sel.select == "sift":
+                return self._localize_sift(name, sel, pnp)
+            pred = self.prediction(name)
             return localize_prediction(pred, self.scene.camera(name), sel, pnp, name=name, gt=self.ground_truth(name))
-        except Exception as e:  # a query never takes the run down
+        except PixvizError:
+            raise  # a user error (no mapping database, unreadable image) concerns the whole run
+        except Exception as e:
             _logger.exception("query %s", name)
+            empty = np.zeros(0)
             return QueryResult(name, f"failed: {type(e).__name__}: {e}", None, self.scene.pose(name),
-                               float("inf"), float("inf"), np.zeros(0, int), np.zeros((0, 2)), np.zeros((0, 3)),
-                               np.zeros(0), np.zeros(0, bool), {"network": pred.network_ms, "select": 0.0,
-                                                                "pnp": 0.0, "total": pred.network_ms}, sel, pnp)
+                               float("inf"), float("inf"), empty.astype(int), np.zeros((0, 2)), np.zeros((0, 3)),
+                               empty, empty.astype(bool), {"network": 0.0, "select": 0.0, "pnp": 0.0, "total": 0.0},
+                               sel, pnp)
+
+    @property
+    def sift(self):
+        """The SIFT matcher of the ``sift`` strategy (descriptors loaded from the mapping database once)."""
+        if self._sift is None:
+            from pixviz.sift import SiftMatcher, load_sift_map
+
+            self._sift = SiftMatcher(load_sift_map(self.scene))
+        return self._sift
+
+    def _localize_sift(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
+        gt = self.ground_truth(name)
+        m = self.sift.match(gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name))
+        uv, xyz = m["uv_N2"], m["xyz_N3"]
+        camera = self.scene.camera(name)
+        if len(uv) < MIN_POINTS:
+            res_status, pose, mask, t_pnp = "failed: too few matches", None, np.zeros(len(uv), bool), 0.0
+        else:
+            r = solve(uv, xyz, camera, pnp)
+            res_status, pose, mask, t_pnp = r.status, r.pose, r.inlier_mask, r.ms
+        t_err, r_err = pose_error(pose, gt.pose) if pose is not None else (float("inf"), float("inf"))
+        features = m["extract_ms"] + m["match_ms"]
+        return QueryResult(
+            name=name, status=res_status, pose=pose, gt_pose=gt.pose, t_err=t_err, r_err_deg=r_err,
+            cells_N=m["feature_idx_N"], uv_N2=uv, xyz_N3=xyz, scores_N=m["scores_N"], inlier_mask_N=mask,
+            timings={"network": 0.0, "select": features, "extract": m["extract_ms"], "match": m["match_ms"],
+                     "pnp": t_pnp, "total": features + t_pnp},
+            select=sel, pnp=pnp, diagnostics=diagnose(uv, xyz, mask, camera, gt),
+        )

@@ -6,6 +6,7 @@ Strategies (``--select``):
 - ``low``: the paper's set 2: K cells that NMS suppressed, with scores around 0.4.
 - ``dense``: a uniform grid of 4800 cells regardless of the heatmap (what DSAC* and ACE use).
 - ``random``: K random cells (a control).
+- ``sift``: no network: SIFT matched to the map's descriptors (:mod:`pixviz.sift`); the localizer handles it.
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ from typing import Literal
 import numpy as np
 from scipy.ndimage import maximum_filter
 
-Strategy = Literal["pixselect", "high", "low", "dense", "random"]
-STRATEGIES: tuple[str, ...] = ("pixselect", "high", "low", "dense", "random")
+Strategy = Literal["pixselect", "high", "low", "dense", "random", "sift"]
+HEATMAP_STRATEGIES: tuple[str, ...] = ("pixselect", "high", "low", "dense", "random")
+STRATEGIES: tuple[str, ...] = (*HEATMAP_STRATEGIES, "sift")
 
 
 @dataclass(frozen=True)

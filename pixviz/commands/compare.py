@@ -15,7 +15,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("compare", help="compare selection strategies on one scene", description=__doc__)
     p.add_argument("scene", type=Path)
     p.add_argument("ckpt", type=Path)
-    p.add_argument("--sets", default=DEFAULT_SETS, help=f"comma-separated strategies (default: {DEFAULT_SETS})")
+    p.add_argument("--sets", default=None, help=f"comma-separated strategies (default: {DEFAULT_SETS})")
     p.add_argument("--out", type=Path, default=None, help="also write each strategy's results folder here")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     add_localization_args(p)
@@ -27,9 +27,9 @@ def run(args: argparse.Namespace) -> int:
     from pixviz.errors import PixvizError
     from pixviz.selection import STRATEGIES
 
-    sets = [s.strip() for s in args.sets.split(",") if s.strip()]
-    unknown = [s for s in sets if s not in STRATEGIES]
-    if unknown or not sets:
+    sets = [s.strip() for s in args.sets.split(",") if s.strip()] if args.sets else None
+    unknown = [s for s in sets or [] if s not in STRATEGIES]
+    if unknown or sets == []:
         raise PixvizError(f"unknown strategy {unknown[0] if unknown else '(none)'}; choose from {', '.join(STRATEGIES)}")
     result = compare.main(localization_config(args), args.scene, args.ckpt, sets=sets, out=args.out)
     print(json.dumps(result, indent=2) if args.json else compare.format_table(result))

@@ -1,0 +1,58 @@
+"""The structure-based SIFT strategy: descriptors from the mapping database, 2D-3D matching, PnP."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pixviz.errors import PixvizError
+from pixviz.localizer import Localizer
+from pixviz.pnp import PnPConfig
+from pixviz.scene import load_scene
+from pixviz.selection import SelectConfig
+from pixviz.sift import load_sift_map
+
+from .helpers import TEMPLE, run_cli, temple_subset
+
+SIFT = SelectConfig(select="sift")
+
+
+@pytest.fixture(scope="module")
+def temple12(tmp_path_factory):
+    src = temple_subset(tmp_path_factory.mktemp("t12src"), n_train=12, n_test=3)
+    out = tmp_path_factory.mktemp("t12") / "mapped"
+    run_cli("map", src, "--out", out, check=True)
+    return load_scene(out)
+
+
+def test_sift_map_from_database(temple12):
+    m = load_sift_map(temple12)
+    n_obs = sum(len(temple12.observations(n)[0]) for n in temple12.train_names)
+    assert m.descriptors_MD.shape == (n_obs, 128) and len(m.point_ids_M) == n_obs
+    assert set(m.point_ids_M) == set(temple12.points["ids"])
+
+
+def test_sift_localizes_test_images(temple12):
+    loc = Localizer(temple12, model=None)
+    extent = temple12.extent()
+    for name in temple12.test_names:
+        r = loc.localize(name, SIFT, PnPConfig())
+        assert r.ok, r.status
+        assert r.t_err < 0.01 * extent and r.r_err_deg < 1.0
+        assert r.n_inliers > 50 and len(r.uv_N2) == len(r.xyz_N3) == len(r.scores_N)
+        assert {"extract", "match", "pnp", "total"} <= set(r.timings)
+        assert r.to_json()["select"]["select"] == "sift"
+
+
+def test_query_without_matches_is_failed_result(temple12):
+    loc = Localizer(temple12, model=None)
+    name = temple12.test_names[0]
+    loc._gt[name] = dataclasses.replace(loc.ground_truth(name), rgb_HW3=np.full((480, 640, 3), 128, np.uint8))
+    r = loc.localize(name, SIFT, PnPConfig())
+    assert r.status == "failed: too few matches" and r.pose is None and r.t_err == float("inf")
+
+
+def test_sift_without_database_is_a_user_error():
+    loc = Localizer(load_scene(TEMPLE), model=None)
+    with pytest.raises(PixvizError, match="run `pixviz map`"):
+        loc.localize("templeR0004.png", SIFT, PnPConfig())
