@@ -1,0 +1,47 @@
+"""``pixviz train SCENE --out CKPT``: train the PixSelect network on a mapped scene.
+
+``--config`` picks a network and its training preset (``cpu``, the default: minutes on a laptop CPU; ``tiny``:
+tests; ``paper``: the paper's network and schedule, for a GPU); any other option overrides the preset.
+``torchrun --nproc_per_node N -m pixviz train ...`` trains data-parallel on N processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from pixviz.config import add_dataclass_args, dataclass_from_args
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from pixviz.trainer import TrainConfig
+
+    from pixviz.trainer import TRAIN_PRESETS
+
+    base = TrainConfig()
+    diffs = []
+    for name, pre in TRAIN_PRESETS.items():
+        changed = [f"{k.replace('_', '-')}={v}" for k, v in vars(pre).items() if v != getattr(base, k) and k != "config"]
+        diffs.append(f"  {name}: " + (", ".join(changed) if changed else "the defaults shown"))
+    p = sub.add_parser("train", help="train the network (two stages: L_3D, then L_sim + L_rep + L_3D)",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
+                       epilog="presets (--config) differ from the defaults shown in:\n" + "\n".join(diffs))
+    p.add_argument("scene", type=Path, help="scene folder (mapped: train images need SfM observations)")
+    p.add_argument("--out", type=Path, required=True, help="checkpoint file to write (atomically, repeatedly)")
+    p.add_argument("--resume", action="store_true", help="continue the training in --out where it stopped")
+    add_dataclass_args(p, TrainConfig)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pixviz import trainer
+
+    base = trainer.preset(getattr(args, "config", "cpu"))
+    conf = dataclass_from_args(base, args)
+    try:
+        out = trainer.main(conf, args.scene, args.out, resume=args.resume)
+        if trainer.is_main_process():
+            print(trainer.summarize(out, args.scene, device=conf.device))
+    finally:
+        trainer.shutdown()
+    return 0

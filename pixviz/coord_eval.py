@@ -1,0 +1,118 @@
+"""Scene-coordinate error of a trained network against ground truth.
+
+Two sources of ground truth, per image:
+
+- ``depth``: the scene has a GT depth map for the image (synthetic scenes, ``depth/NAME.npy``). Every output
+  cell whose centre pixel has a valid depth is compared with the back-projection of that pixel
+  (:func:`pixviz.geometry.unproject`). Works for test images, which have no SfM observations.
+- ``sfm``: the image's SfM observations; the predicted coordinates are read bilinearly at the observed pixels
+  (as in training) and compared with the triangulated points. Only train images have observations.
+
+``source="auto"`` uses depth where there is a depth map and SfM observations otherwise.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+import torch
+
+from pixviz.errors import PixvizError
+from pixviz.geometry import unproject
+from pixviz.inference import predict, prepare_image
+from pixviz.losses import sample_at
+from pixviz.network import PixSelectNet
+from pixviz.scene import Scene
+
+_logger = logging.getLogger(__name__)
+
+Source = Literal["auto", "depth", "sfm"]
+
+
+@dataclass
+class CoordErrors:
+    """Per-point errors (scene units) and where they came from."""
+
+    errors: np.ndarray
+    per_image_median: dict[str, float] = field(default_factory=dict)
+    sources: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def median(self) -> float:
+        return float(np.median(self.errors)) if len(self.errors) else float("nan")
+
+    def fraction_below(self, threshold: float) -> float:
+        return float((self.errors < threshold).mean()) if len(self.errors) else float("nan")
+
+
+def _depth_errors(model: PixSelectNet, scene: Scene, name: str, device) -> np.ndarray:
+    depth = scene.depth(name)
+    pred = predict(model, scene.load_rgb(name), device=device)
+    H, W = depth.shape
+    uv = pred.uv_hw2.reshape(-1, 2)
+    col = np.clip(np.floor(uv[:, 0]).astype(int), 0, W - 1)
+    row = np.clip(np.floor(uv[:, 1]).astype(int), 0, H - 1)
+    d = depth[row, col].astype(np.float64)
+    ok = np.isfinite(d) & (d > 0)
+    if not ok.any():
+        return np.zeros(0)
+    # The depth is that of the pixel containing the cell centre: back-project that pixel's centre.
+    uv_px = np.stack([col + 0.5, row + 0.5], axis=1)[ok]
+    gt = unproject(scene.camera(name), scene.pose(name), uv_px, d[ok])
+    return np.linalg.norm(pred.coords_hw3.reshape(-1, 3)[ok].astype(np.float64) - gt, axis=1)
+
+
+def _sfm_errors(model: PixSelectNet, scene: Scene, name: str, device) -> np.ndarray:
+    uv, xyz, _ = scene.observations(name)
+    if len(uv) == 0:
+        return np.zeros(0)
+    prep = prepare_image(scene.load_rgb(name), model.conf)
+    dev = next(model.parameters()).device if device is None else torch.device(device)
+    with torch.inference_mode():
+        _, coords = model(prep.tensor().unsqueeze(0).to(dev), with_heatmap=False)
+        uv_in = torch.from_numpy((uv * np.asarray(prep.scale_xy)).astype(np.float32))[None].to(dev)
+        pred = sample_at(coords, uv_in, model.conf.output_stride)[0].double().cpu().numpy()
+    return np.linalg.norm(pred - xyz, axis=1)
+
+
+def coord_errors(model: PixSelectNet, scene: Scene, names: list[str] | None = None, *,
+                 source: Source = "auto", device=None) -> CoordErrors:
+    """Per-point scene-coordinate errors over ``names`` (default: the test split)."""
+    names = scene.test_names if names is None else names
+    was_training = model.training
+    model.eval()
+    all_err, per_image, sources = [], {}, {}
+    try:
+        for name in names:
+            use_depth = source == "depth" or (source == "auto" and scene.has_depth
+                                               and (scene.depth_dir / name).with_suffix(".npy").is_file())
+            err = _depth_errors(model, scene, name, device) if use_depth else _sfm_errors(model, scene, name, device)
+            sources[name] = "depth" if use_depth else "sfm"
+            if len(err):
+                all_err.append(err)
+                per_image[name] = float(np.median(err))
+    finally:
+        model.train(was_training)
+    if not all_err:
+        raise PixvizError("no ground truth for a scene-coordinate error: the images have neither depth maps nor "
+                          "SfM observations (test images have no observations: pass train images)",
+                          path=scene.root)
+    return CoordErrors(np.concatenate(all_err), per_image, sources)
+
+
+def scene_coord_error(model: PixSelectNet, scene: Scene, names: list[str] | None = None, *,
+                      source: Source = "auto", device=None) -> float:
+    """Median scene-coordinate error (scene units) over ``names`` (see the module doc for the ground truth)."""
+    return coord_errors(model, scene, names, source=source, device=device).median
+
+
+def default_eval_names(scene: Scene) -> tuple[list[str], str]:
+    """Test images when they have depth maps, else train images: ``(names, description)``."""
+    if scene.test_names and scene.has_depth:
+        with_depth = [n for n in scene.test_names if (scene.depth_dir / n).with_suffix(".npy").is_file()]
+        if with_depth:
+            return with_depth, "test images, GT depth"
+    return scene.train_names, "train images, SfM points (no GT depth for test images)"

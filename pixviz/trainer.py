@@ -1,0 +1,406 @@
+"""Training a :class:`pixviz.network.PixSelectNet` on a scene's SfM model.
+
+Two stages (SPEC.md): stage ``3d`` with L_3D only (the heatmap branch is frozen and not even run), then stage
+``joint`` with ``lambda_sim * L_sim + lambda_rep * L_rep + lambda_3d * L_3D``. Adam (0.9, 0.999, 1e-8) with
+weight decay; the learning rate, its schedule, batch size and iteration counts come per network config
+(:data:`TRAIN_PRESETS`; the measurements behind the ``cpu`` preset are in docs/training.md).
+
+Every iteration draws its images and augmentation from ``numpy.random.default_rng([seed, iteration, rank])``, so
+a run resumed from a checkpoint (weights, optimizer state, iteration, curve) continues exactly as if it had not
+stopped. Under ``torchrun`` (``WORLD_SIZE`` > 1) training is data-parallel with DistributedDataParallel: gloo on
+CPUs, NCCL on GPUs; rank 0 writes checkpoints and the progress bar.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib.util
+import logging
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+import torch.distributed as dist
+
+from pixviz import progress
+from pixviz.checkpoint import check_scene, read_checkpoint, save_checkpoint
+from pixviz.dataset import AugmentConfig, TrainingSet, collate, make_sample
+from pixviz.errors import PixvizError
+from pixviz.inference import resolve_device
+from pixviz.losses import coord_loss, keypoint_heatmap, reprojection_loss, sample_at, sim_loss
+from pixviz.network import NetConfig, PixSelectNet, get_config
+from pixviz.scene import Scene, load_scene
+
+_logger = logging.getLogger(__name__)
+
+Stage = Literal["3d", "joint"]
+OnStep = Callable[[int, str, dict[str, float], PixSelectNet], Any]
+
+
+@dataclass
+class TrainConfig:
+    """Training settings; :data:`TRAIN_PRESETS` holds one per network config."""
+
+    config: Literal["tiny", "cpu", "paper"] = "cpu"  # the network config (pixviz.network.CONFIGS)
+    iters_3d: int = 3000  # stage 1: L_3D only
+    iters_joint: int = 1500  # stage 2: L_sim + L_rep + L_3D
+    batch_size: int = 2
+    lr: float = 1e-3
+    lr_schedule: Literal["constant", "cosine"] = "cosine"  # cosine: from lr to lr * lr_min_factor over both stages
+    lr_min_factor: float = 0.05
+    warmup: int = 50  # iterations of linear warm-up from lr / 10
+    weight_decay: float = 5e-4
+    lambda_sim: float = 1.0
+    lambda_rep: float = 0.1
+    lambda_3d: float = 1.0
+    sim_patch: int = 4  # L_sim patch side, in output cells
+    sim_empty: Literal["zero", "ignore"] = "zero"  # how L_sim treats patches without keypoints
+    rep_min_depth: float = 0.05  # L_rep near plane, as a fraction of the median keypoint depth
+    rep_max_px: float = 1000.0  # L_rep switches to L_3D beyond this reprojection error
+    max_keypoints: int = 1024  # per image and iteration (a random subset beyond)
+    augment: bool = True
+    scale_min: float = 2.0 / 3.0
+    scale_max: float = 1.5
+    rotation_deg: float = 30.0
+    jitter: float = 0.3  # brightness, contrast and saturation amplitude (hue: jitter / 6)
+    seed: int = 0
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    num_threads: int = 0  # torch threads per process; 0: the cores divided by the processes on this machine
+    channels_last: bool = False
+    checkpoint_every: int = 500  # iterations (and at least every checkpoint_seconds)
+    checkpoint_seconds: float = 300.0
+    log_every: int = 25  # iterations per point of the training curve
+    rerun: bool = False
+
+    @property
+    def total_iters(self) -> int:
+        return self.iters_3d + self.iters_joint
+
+    def augment_config(self) -> AugmentConfig:
+        return AugmentConfig(enabled=self.augment, scale_min=self.scale_min, scale_max=self.scale_max,
+                             rotation_deg=self.rotation_deg, brightness=self.jitter, contrast=self.jitter,
+                             saturation=self.jitter, hue=self.jitter / 6)
+
+
+TRAIN_PRESETS: dict[str, TrainConfig] = {
+    # The paper: 400k + 200k iterations at lr 1e-4 (on a GPU, for days).
+    "paper": TrainConfig(config="paper", iters_3d=400_000, iters_joint=200_000, batch_size=1, lr=1e-4,
+                         lr_schedule="constant", warmup=0, sim_patch=8, checkpoint_every=5000),
+    # Minutes on a laptop CPU: lr 1e-3 with a cosine decay, batch 2, output stride 8 (docs/training.md).
+    "cpu": TrainConfig(config="cpu", iters_3d=3000, iters_joint=1500, batch_size=2, lr=1e-3),
+    # Tests: a few hundred iterations on tiny images.
+    "tiny": TrainConfig(config="tiny", iters_3d=150, iters_joint=150, batch_size=2, lr=1e-3, warmup=10,
+                        lr_schedule="constant", log_every=10, max_keypoints=512),
+}
+
+
+def preset(name: str) -> TrainConfig:
+    try:
+        return dataclasses.replace(TRAIN_PRESETS[name])
+    except KeyError:
+        raise PixvizError(f"unknown config {name!r} (known: {', '.join(TRAIN_PRESETS)})") from None
+
+
+def learning_rate(conf: TrainConfig, iteration: int) -> float:
+    """The learning rate of (1-based) ``iteration``."""
+    lr = conf.lr
+    if conf.lr_schedule == "cosine":
+        t = min(1.0, max(0.0, (iteration - 1) / max(1, conf.total_iters - 1)))
+        lr = conf.lr * (conf.lr_min_factor + (1 - conf.lr_min_factor) * 0.5 * (1 + math.cos(math.pi * t)))
+    if conf.warmup and iteration <= conf.warmup:
+        lr *= 0.1 + 0.9 * (iteration - 1) / conf.warmup
+    return lr
+
+
+def stage_of(conf: TrainConfig, iteration: int) -> Stage:
+    return "3d" if iteration <= conf.iters_3d else "joint"
+
+
+# --- distributed ------------------------------------------------------------------------------------------------
+@dataclass
+class _Dist:
+    rank: int = 0
+    world: int = 1
+    local_rank: int = 0
+    local_world: int = 1
+
+    @property
+    def active(self) -> bool:
+        return self.world > 1
+
+
+def _init_distributed(device: torch.device) -> _Dist:
+    world = int(os.environ.get("WORLD_SIZE", "1"))
+    if world <= 1:
+        return _Dist()
+    ctx = _Dist(int(os.environ.get("RANK", "0")), world, int(os.environ.get("LOCAL_RANK", "0")),
+                int(os.environ.get("LOCAL_WORLD_SIZE", str(world))))
+    if not dist.is_initialized():
+        backend = "nccl" if device.type == "cuda" else "gloo"
+        dist.init_process_group(backend=backend)
+        _logger.info("distributed: rank %d of %d (%s)", ctx.rank, ctx.world, backend)
+    return ctx
+
+
+def _unwrap(model: torch.nn.Module) -> PixSelectNet:
+    return model.module if isinstance(model, torch.nn.parallel.DistributedDataParallel) else model  # type: ignore
+
+
+def _wrap_for_stage(model: PixSelectNet, stage: Stage, ctx: _Dist, device: torch.device) -> torch.nn.Module:
+    """Freeze the heatmap branch in stage ``3d``; wrap in DDP (which only syncs parameters that need grads)."""
+    for p in model.heatmap_branch.parameters():
+        p.requires_grad_(stage == "joint")
+    if not ctx.active:
+        return model
+    ids = [device.index] if device.type == "cuda" else None
+    return torch.nn.parallel.DistributedDataParallel(model, device_ids=ids)
+
+
+# --- rerun hook -------------------------------------------------------------------------------------------------
+def _rerun_hook(scene: Scene, data: TrainingSet, out: Path) -> OnStep | None:
+    """The Rerun streamer, when :mod:`pixviz.rerun_log` exists (it provides ``training_hook(...) -> on_step``)."""
+    if importlib.util.find_spec("pixviz.rerun_log") is None:
+        print("pixviz train: --rerun: Rerun streaming of training is not available yet (no pixviz.rerun_log); "
+              "training without it", file=sys.stderr)
+        return None
+    mod = importlib.import_module("pixviz.rerun_log")
+    factory = getattr(mod, "training_hook", None)
+    if factory is None:
+        print("pixviz train: --rerun: pixviz.rerun_log has no training_hook; training without it", file=sys.stderr)
+        return None
+    return factory(scene=scene, training_set=data, out=out)
+
+
+# --- one step ---------------------------------------------------------------------------------------------------
+def compute_losses(model: torch.nn.Module, batch: Any, conf: TrainConfig, stage: Stage, *, stride: int,
+                   min_depth: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """``(loss to minimize, {l_3d, l_rep, l_sim})`` for a batch; L_rep is reported (not trained) in stage 3d."""
+    heat_B1hw, coords_B3hw = model(batch.image_B3HW, with_heatmap=(stage == "joint"))
+    pred_xyz_BK3 = sample_at(coords_B3hw, batch.uv_BK2, stride)
+    l_3d = coord_loss(pred_xyz_BK3, batch.xyz_BK3, batch.mask_BK)
+    if stage == "3d":
+        with torch.no_grad():
+            l_rep = reprojection_loss(pred_xyz_BK3, batch.uv_rep_BK2, batch.K_B33, batch.pose_B44, batch.mask_BK,
+                                      gt_xyz_BK3=batch.xyz_BK3, min_depth=min_depth, max_reproj=conf.rep_max_px)
+        return conf.lambda_3d * l_3d, {"l_3d": l_3d, "l_rep": l_rep}
+    l_rep = reprojection_loss(pred_xyz_BK3, batch.uv_rep_BK2, batch.K_B33, batch.pose_B44, batch.mask_BK,
+                              gt_xyz_BK3=batch.xyz_BK3, min_depth=min_depth, max_reproj=conf.rep_max_px)
+    h, w = heat_B1hw.shape[-2:]
+    ref_B1hw = keypoint_heatmap(batch.uv_BK2, batch.mask_BK, h, w, stride)
+    l_sim = sim_loss(heat_B1hw, ref_B1hw, conf.sim_patch, conf.sim_empty)
+    total = conf.lambda_sim * l_sim + conf.lambda_rep * l_rep + conf.lambda_3d * l_3d
+    return total, {"l_3d": l_3d, "l_rep": l_rep, "l_sim": l_sim}
+
+
+def make_batch(data: TrainingSet, conf: TrainConfig, iteration: int, rank: int):
+    rng = np.random.default_rng([conf.seed, iteration, rank])
+    n = len(data)
+    idx = rng.choice(n, conf.batch_size, replace=n < conf.batch_size)
+    aug = conf.augment_config()
+    samples = [make_sample(data.images[i], rng, aug, max_keypoints=conf.max_keypoints) for i in idx]
+    return collate(samples, data.conf.output_stride)
+
+
+# --- the entry --------------------------------------------------------------------------------------------------
+def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False, on_step: OnStep | None = None,
+         net_conf: NetConfig | None = None) -> Path:
+    """Train on ``scene_dir`` and write the checkpoint ``out``; returns ``out``.
+
+    Args:
+        conf: Settings (start from :func:`preset`).
+        scene_dir: A mapped scene (its train images need SfM observations).
+        out: The checkpoint file, rewritten atomically during training and at the end.
+        resume: Continue from ``out`` if it exists (same scene and network config required).
+        on_step: Called after every optimizer step on every rank as ``on_step(iteration, stage, losses, model)``
+            with the losses as floats (``l_3d``, ``l_rep``, ``l_sim`` in stage joint, ``total``, ``lr``) and the
+            unwrapped model (in train mode: don't change it).
+        net_conf: A network config not in :data:`pixviz.network.CONFIGS` (for experiments); default
+            ``CONFIGS[conf.config]``.
+    """
+    out = Path(out)
+    device = resolve_device(conf.device)
+    ctx = _init_distributed(device)
+    if ctx.active and device.type == "cuda":
+        device = torch.device("cuda", ctx.local_rank)
+        torch.cuda.set_device(device)
+    threads = conf.num_threads or max(1, (os.cpu_count() or 1) // ctx.local_world)
+    torch.set_num_threads(threads)
+    try:
+        net_conf = net_conf or get_config(conf.config)
+    except ValueError as e:
+        raise PixvizError(str(e)) from None
+    if conf.iters_3d < 0 or conf.iters_joint < 0 or conf.batch_size < 1:
+        raise PixvizError("iteration counts must be >= 0 and the batch size >= 1")
+
+    scene = load_scene(scene_dir)
+    fingerprint = scene.fingerprint()
+    ck = None
+    if resume and out.is_file():
+        ck = read_checkpoint(out)
+        check_scene(ck, scene, out)
+        if ck["net_config"] != net_conf.to_dict():
+            raise PixvizError(f"checkpoint's network config {ck['net_config'].get('name')!r} differs from "
+                              f"{net_conf.name!r}: resume with the config it was trained with", path=out)
+    data = TrainingSet(scene, net_conf)
+    mean, scale = data.normalization()
+    min_depth = conf.rep_min_depth * data.median_depth()
+
+    torch.manual_seed(conf.seed)
+    model = PixSelectNet(net_conf, torch.as_tensor(mean), scale).to(device)
+    if conf.channels_last:
+        model = model.to(memory_format=torch.channels_last)
+    optimizer = torch.optim.Adam(model.parameters(), lr=conf.lr, betas=(0.9, 0.999), eps=1e-8,
+                                 weight_decay=conf.weight_decay)
+    start, history = 0, []
+    if ck is not None:
+        model.load_state_dict(ck["model"])
+        if ck.get("optimizer") is not None:
+            optimizer.load_state_dict(ck["optimizer"])
+        start, history = int(ck["iteration"]), list(ck.get("history", []))
+        if ctx.rank == 0:
+            print(f"pixviz train: resuming {out} at iteration {start}", file=sys.stderr)
+    elif resume:
+        _logger.info("--resume: %s does not exist yet, starting from scratch", out)
+    elif out.exists() and ctx.rank == 0:
+        _logger.warning("overwriting %s", out)
+
+    total = conf.total_iters
+    hooks = [h for h in (on_step,) if h is not None]
+    if conf.rerun and ctx.rank == 0:
+        hook = _rerun_hook(scene, data, out)
+        if hook is not None:
+            hooks.append(hook)
+
+    def save(iteration: int, finished: bool = False) -> None:
+        if ctx.rank != 0:
+            return
+        save_checkpoint(out, model, scene_fingerprint=fingerprint, iteration=iteration,
+                        stage=stage_of(conf, max(iteration, 1)), finished=finished, optimizer=optimizer,
+                        train_config=dataclasses.asdict(conf), history=history, scene_root=str(scene.root),
+                        extra={"num_images": len(data), "num_observations": data.num_observations,
+                               "min_depth": min_depth})
+
+    if start >= total:
+        if ctx.rank == 0:
+            print(f"pixviz train: {out} has already done {start} of {total} iterations", file=sys.stderr)
+            save(start, finished=True)
+        return out
+
+    stride = net_conf.output_stride
+    model.train()
+    stage: Stage | None = None
+    wrapped: torch.nn.Module = model
+    bar = progress.bar(total=total, initial=start, desc="train", unit="it") if ctx.rank == 0 else None
+    window: dict[str, list[float]] = {}
+    t_window, n_window = time.perf_counter(), 0
+    last_save_t, done = time.perf_counter(), start
+    try:
+        for it in range(start + 1, total + 1):
+            if stage_of(conf, it) != stage:
+                stage = stage_of(conf, it)
+                wrapped = _wrap_for_stage(model, stage, ctx, device)
+                if bar is not None:
+                    bar.set_description(f"train [{'1/2 L_3D' if stage == '3d' else '2/2 joint'}]")
+            lr = learning_rate(conf, it)
+            for g in optimizer.param_groups:
+                g["lr"] = lr
+            batch = make_batch(data, conf, it, ctx.rank).to(device, channels_last=conf.channels_last)
+            loss, parts = compute_losses(wrapped, batch, conf, stage, stride=stride, min_depth=min_depth)
+            if not torch.isfinite(loss):
+                raise PixvizError(f"the loss became {loss.item()} at iteration {it}; try a lower --lr")
+            optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            optimizer.step()
+            done = it
+
+            values = {k: float(v.detach()) for k, v in parts.items()}
+            values["total"], values["lr"] = float(loss.detach()), lr
+            for k, v in values.items():
+                window.setdefault(k, []).append(v)
+            n_window += 1
+            for h in hooks:
+                h(it, stage, values, model)
+            if bar is not None:
+                bar.update(1)
+                if it % 5 == 0 or it == total:
+                    bar.set_postfix_str(" ".join(f"{k}={v:.4g}" for k, v in values.items() if k != "total"))
+            if it % conf.log_every == 0 or it == total or stage_of(conf, it + 1) != stage:
+                now = time.perf_counter()
+                entry: dict[str, Any] = {"iteration": it, "stage": stage,
+                                         "it_s": n_window / max(now - t_window, 1e-9)}
+                entry.update({k: float(np.mean(v)) for k, v in window.items()})
+                history.append(entry)
+                _logger.info("it %d %s", it, entry)
+                window, t_window, n_window = {}, now, 0
+            if it < total and (it % conf.checkpoint_every == 0
+                               or time.perf_counter() - last_save_t > conf.checkpoint_seconds):
+                save(it)
+                last_save_t = time.perf_counter()
+    except KeyboardInterrupt:
+        # Keep every finished step: the weights and optimizer state are those after iteration `done`.
+        save(done)
+        if bar is not None:
+            bar.close()
+        raise
+    if bar is not None:
+        bar.close()
+    save(total, finished=True)
+    if ctx.active:
+        dist.barrier()
+    return out
+
+
+def is_main_process() -> bool:
+    return not dist.is_initialized() or dist.get_rank() == 0
+
+
+def shutdown() -> None:
+    if dist.is_initialized():
+        dist.destroy_process_group()
+
+
+def curve_summary(history: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """First and last logged value of each loss per stage: ``{stage: {"l_3d_first": ..., "l_3d_last": ...}}``."""
+    out: dict[str, dict[str, float]] = {}
+    for stage in ("3d", "joint"):
+        rows = [h for h in history if h.get("stage") == stage]
+        if not rows:
+            continue
+        d: dict[str, float] = {"it_s": float(np.median([r["it_s"] for r in rows]))}
+        for k in ("l_3d", "l_rep", "l_sim"):
+            vals = [r[k] for r in rows if k in r]
+            if vals:
+                d[f"{k}_first"], d[f"{k}_last"] = float(vals[0]), float(vals[-1])
+        out[stage] = d
+    return out
+
+
+def summarize(out: Path, scene_dir: Path, *, device: str = "auto") -> str:
+    """A few lines on a finished training: the losses at the start and end of each stage, the speed, and the
+    median scene-coordinate error (test images with GT depth, else train images)."""
+    from pixviz.checkpoint import load_checkpoint
+    from pixviz.coord_eval import coord_errors, default_eval_names
+
+    scene = load_scene(scene_dir)
+    model, meta = load_checkpoint(out, scene=scene, device=resolve_device(device))
+    lines = [f"train: {meta['iteration']} iterations -> {out}"]
+    for stage, d in curve_summary(meta.get("history", [])).items():
+        parts = [f"{k} {d[k + '_first']:.4g} -> {d[k + '_last']:.4g}" for k in ("l_3d", "l_rep", "l_sim")
+                 if k + "_first" in d]
+        lines.append(f"  stage {stage}: " + ", ".join(parts) + f" ({d['it_s']:.2f} it/s)")
+    names, what = default_eval_names(scene)
+    try:
+        ce = coord_errors(model, scene, names)
+        extent = scene.extent()
+        rel = f" ({100 * ce.median / extent:.2f}% of the scene extent)" if extent > 0 else ""
+        lines.append(f"  median scene-coordinate error: {ce.median:.4g}{rel} on {len(ce.per_image_median)} {what}")
+    except PixvizError as e:
+        lines.append(f"  scene-coordinate error: n/a ({e.message})")
+    return "\n".join(lines)

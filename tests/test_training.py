@@ -1,0 +1,244 @@
+"""Training end to end on a small mapped scene: losses fall, checkpoints, resume, wrong scene, DDP, the CLI."""
+
+import dataclasses
+import os
+import pickle
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from pixviz.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+from pixviz.coord_eval import coord_errors, scene_coord_error
+from pixviz.dataset import TrainingSet, make_sample
+from pixviz.errors import PixvizError
+from pixviz.geometry import Pose
+from pixviz.inference import predict
+from pixviz.losses import project_points
+from pixviz.network import CONFIGS, PixSelectNet
+from pixviz.scene import load_scene
+from pixviz import trainer
+
+from .helpers import run_cli, temple_subset
+
+
+@pytest.fixture(scope="module")
+def scene_dir(request, tmp_path_factory):
+    """The synthetic tiny scene when the session provides it, else a mapped 6-image templeRing subset."""
+    try:
+        return Path(request.getfixturevalue("tiny_scene"))
+    except pytest.FixtureLookupError:
+        pass
+    from pixviz.mapping import MapConfig, main as map_main
+
+    src = temple_subset(tmp_path_factory.mktemp("temple6_src"), n_train=6, n_test=2)
+    out = tmp_path_factory.mktemp("temple6") / "mapped"
+    map_main(MapConfig(), src, out_dir=out)
+    return out
+
+
+def tiny(**changes):
+    conf = trainer.preset("tiny")
+    return dataclasses.replace(conf, device="cpu", num_threads=1, **changes)
+
+
+@pytest.fixture(scope="module")
+def trained(scene_dir, tmp_path_factory):
+    """A tiny training with its per-step losses."""
+    out = tmp_path_factory.mktemp("ckpt") / "tiny.ckpt"
+    steps = []
+    trainer.main(tiny(iters_3d=150, iters_joint=150), scene_dir, out,
+                 on_step=lambda it, stage, losses, model: steps.append((it, stage, dict(losses))))
+    return out, steps
+
+
+def test_tiny_training_lowers_all_three_losses(trained):
+    out, steps = trained
+    assert [s[0] for s in steps] == list(range(1, 301))
+    assert {s[1] for s in steps[:150]} == {"3d"} and {s[1] for s in steps[150:]} == {"joint"}
+
+    def mean(key, rows):
+        return float(np.mean([r[2][key] for r in rows]))
+
+    first, last = steps[:30], steps[-30:]
+    assert mean("l_3d", last) < 0.8 * mean("l_3d", first)
+    assert mean("l_rep", last) < 0.8 * mean("l_rep", first)
+    joint = steps[150:]
+    assert mean("l_sim", joint[-30:]) < 0.9 * mean("l_sim", joint[:30])
+    meta = read_checkpoint(out)
+    assert meta["iteration"] == 300 and meta["finished"] and meta["stage"] == "joint"
+    assert len(meta["history"]) >= 30 and {"l_3d", "l_rep", "it_s"} <= meta["history"][0].keys()
+
+
+def test_checkpoint_round_trip(trained, scene_dir):
+    out, _ = trained
+    scene = load_scene(scene_dir)
+    model, meta = load_checkpoint(out, scene=scene)
+    assert not model.training and model.conf == CONFIGS["tiny"]
+    assert meta["scene_fingerprint"] == scene.fingerprint()
+    assert meta["net_config"] == CONFIGS["tiny"].to_dict()
+    assert len(meta["normalization"]["mean"]) == 3 and meta["normalization"]["scale"] > 0
+    torch.testing.assert_close(model.coord_mean, torch.tensor(meta["normalization"]["mean"]))
+    # the whole file loads with weights_only=True (plain data only), and predictions survive a re-save
+    raw = torch.load(out, weights_only=True)
+    assert raw["optimizer"]["state"] and isinstance(raw["train_config"], dict)
+    rgb = scene.load_rgb(scene.train_names[0])
+    p1 = predict(model, rgb)
+    again = out.with_name("again.ckpt")
+    save_checkpoint(again, model, scene_fingerprint=scene.fingerprint())
+    model2, _ = load_checkpoint(again, scene=scene)
+    p2 = predict(model2, rgb)
+    np.testing.assert_array_equal(p1.coords_hw3, p2.coords_hw3)
+    np.testing.assert_array_equal(p1.heatmap_hw, p2.heatmap_hw)
+    # the scene-coordinate error is defined on train images (SfM observations) and below the scene's size
+    err = scene_coord_error(model, scene, scene.train_names[:2])
+    assert 0 < err < scene.extent()
+    assert set(coord_errors(model, scene, scene.train_names[:1]).sources.values()) == {"sfm"}
+
+
+def test_resume_continues_exactly(scene_dir, tmp_path):
+    conf = tiny(iters_3d=6, iters_joint=6, log_every=2)
+    full = tmp_path / "full.ckpt"
+    trainer.main(conf, scene_dir, full)
+
+    part = tmp_path / "part.ckpt"
+
+    def interrupt(it, stage, losses, model):
+        if it == 8:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        trainer.main(conf, scene_dir, part, on_step=interrupt)
+    ck = read_checkpoint(part)
+    assert ck["iteration"] == 8 and not ck["finished"]
+    seen = []
+    trainer.main(conf, scene_dir, part, resume=True, on_step=lambda it, *a: seen.append(it))
+    assert seen == [9, 10, 11, 12]
+    a, b = read_checkpoint(full), read_checkpoint(part)
+    assert b["iteration"] == 12 and b["finished"]
+    for k in a["model"]:
+        torch.testing.assert_close(a["model"][k], b["model"][k], rtol=1e-5, atol=1e-6)
+    # resuming a finished training does nothing
+    seen.clear()
+    trainer.main(conf, scene_dir, part, resume=True, on_step=lambda it, *a: seen.append(it))
+    assert seen == []
+
+
+def test_wrong_scene_checkpoint_is_refused(trained, scene_dir, tmp_path):
+    out, _ = trained
+    other = temple_subset(tmp_path / "other", n_train=3, n_test=1)
+    with pytest.raises(PixvizError, match="different scene") as e:
+        load_checkpoint(out, scene=load_scene(other))
+    assert str(out) in str(e.value)
+    # the CLI: one line, exit code 2 (resume into a checkpoint of another scene)
+    mapped_other = tmp_path / "ck_other.ckpt"
+    mapped_other.write_bytes(out.read_bytes())
+    proc = run_cli("train", other, "--out", mapped_other, "--config", "tiny", "--resume")
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert "different scene" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+
+
+class _Evil:
+    def __reduce__(self):
+        return (os.system, (f"touch {os.environ.get('PIXVIZ_EVIL_MARK', '/tmp/pixviz-evil-mark')}",))
+
+
+@pytest.mark.filterwarnings("ignore:Detected pickle protocol")
+def test_malicious_truncated_and_foreign_files_are_refused(trained, tmp_path, monkeypatch):
+    out, _ = trained
+    mark = tmp_path / "pwned"
+    monkeypatch.setenv("PIXVIZ_EVIL_MARK", str(mark))
+    evil = tmp_path / "evil.ckpt"
+    torch.save({"format": "pixviz-checkpoint", "model": _Evil()}, evil)
+    with pytest.raises(PixvizError, match="refused") as e:
+        load_checkpoint(evil)
+    assert str(evil) in str(e.value) and not mark.exists()
+    raw_pickle = tmp_path / "evil.pkl"
+    raw_pickle.write_bytes(pickle.dumps(_Evil()))
+    with pytest.raises(PixvizError):
+        load_checkpoint(raw_pickle)
+    assert not mark.exists()
+
+    truncated = tmp_path / "trunc.ckpt"
+    data = out.read_bytes()
+    truncated.write_bytes(data[: len(data) // 2])
+    with pytest.raises(PixvizError, match="trunc") as e:
+        load_checkpoint(truncated)
+    assert str(truncated) in str(e.value)
+    garbage = tmp_path / "garbage.ckpt"
+    garbage.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(PixvizError):
+        load_checkpoint(garbage)
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"weights": torch.zeros(3)}, foreign)
+    with pytest.raises(PixvizError, match="not a pixviz checkpoint"):
+        load_checkpoint(foreign)
+    with pytest.raises(PixvizError, match="not found"):
+        load_checkpoint(tmp_path / "missing.ckpt")
+
+
+def test_augmented_targets_project_onto_their_keypoints(scene_dir):
+    scene = load_scene(scene_dir)
+    data = TrainingSet(scene, CONFIGS["tiny"], scene.train_names[:2])
+    aug = tiny().augment_config()
+    rng = np.random.default_rng(3)
+    for im in data.images:
+        for _ in range(5):
+            s = make_sample(im, rng, aug)
+            assert len(s.uv_N2) > 0
+            H, W = s.rgb_hw3.shape[:2]
+            assert (s.uv_N2 >= 0).all() and (s.uv_N2[:, 0] < W).all() and (s.uv_N2[:, 1] < H).all()
+            uv, depth = project_points(torch.from_numpy(s.xyz_N3)[None], torch.from_numpy(s.K_33)[None],
+                                       torch.from_numpy(s.pose_44)[None])
+            assert (depth > 0).all()
+            # exact for the undistorted keypoints; within the SfM reprojection error (2 px at full size,
+            # scaled to the network input) for the observed ones
+            err_rep = np.linalg.norm(uv[0].numpy() - s.uv_rep_N2, axis=1)
+            assert np.median(err_rep) < 0.5 and err_rep.max() < 2.0
+            Pose.from_matrix(s.pose_44)  # still a rigid transform
+            np.testing.assert_allclose(s.pose_44[:3, :3] @ s.pose_44[:3, :3].T, np.eye(3), atol=1e-9)
+
+
+def test_ddp_two_cpu_processes_end_with_identical_weights(scene_dir, tmp_path):
+    import torch.multiprocessing as mp
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    mp.spawn(_ddp_worker, args=(2, port, str(scene_dir), str(tmp_path)), nprocs=2, join=True)
+    w0 = torch.load(tmp_path / "rank0.pt", weights_only=True)
+    w1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
+    for k in w0:
+        assert torch.equal(w0[k], w1[k]), k
+    # training happened (weights moved from the initialization), and rank 0 wrote the checkpoint
+    init = PixSelectNet(CONFIGS["tiny"]).state_dict()
+    assert any(not torch.equal(w0[k], init[k]) for k in init if "coord" not in k)
+    assert read_checkpoint(tmp_path / "ddp.ckpt")["iteration"] == 6
+
+
+def _ddp_worker(rank, world, port, scene_dir, tmp):
+    os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), RANK=str(rank), WORLD_SIZE=str(world),
+                      LOCAL_RANK=str(rank), LOCAL_WORLD_SIZE=str(world), PIXVIZ_PROGRESS="0")
+    conf = tiny(iters_3d=3, iters_joint=3)
+
+    def dump(it, stage, losses, model):
+        if it == conf.total_iters:
+            torch.save({k: v.detach().clone() for k, v in model.state_dict().items()}, Path(tmp) / f"rank{rank}.pt")
+
+    try:
+        trainer.main(conf, Path(scene_dir), Path(tmp) / "ddp.ckpt", on_step=dump)
+    finally:
+        trainer.shutdown()
+
+
+def test_cli_train_and_rerun_flag(scene_dir, tmp_path):
+    out = tmp_path / "cli.ckpt"
+    proc = run_cli("train", scene_dir, "--out", out, "--config", "tiny", "--iters-3d", "3", "--iters-joint", "2",
+                   "--device", "cpu", "--rerun", check=True)
+    assert out.is_file() and read_checkpoint(out)["iteration"] == 5
+    assert "train: 5 iterations" in proc.stdout and "median scene-coordinate error" in proc.stdout
+    assert "rerun" in proc.stderr.lower()  # not available yet: said so, and trained anyway
+    proc = run_cli("train", tmp_path / "nowhere", "--out", out)
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
