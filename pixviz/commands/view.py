@@ -1,0 +1,87 @@
+"""``pixviz view [SCENE] [CKPT]``: the interactive debugger (Viser), optionally with a Rerun web viewer.
+
+Serves on 127.0.0.1 (this machine only) unless ``--host`` says otherwise; ``--host 0.0.0.0`` exposes the viewer
+to the network, deliberately, and says so. Without CKPT only the ``sift`` strategy is offered (it needs the
+scene's mapping database from ``pixviz map``). Without SCENE, the embedded default scene and its checkpoint.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from pixviz.errors import PixvizError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    from pixviz.commands.localize import add_localization_args
+
+    p = sub.add_parser("view", help="the interactive debugger (Viser)", description=__doc__)
+    p.add_argument("scene", type=Path, nargs="?", help="scene folder (default: the embedded synthetic scene)")
+    p.add_argument("ckpt", type=Path, nargs="?", help="checkpoint (default: none, sift only; with no SCENE: the "
+                                                      "default scene's)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to bind (default: 127.0.0.1; 0.0.0.0 exposes the viewer to the network)")
+    p.add_argument("--port", type=int, default=8080, help="port (default: 8080; the next free one if taken)")
+    p.add_argument("--rerun", action="store_true", help="also start a Rerun web viewer (on 127.0.0.1) that "
+                                                        "'Send to Rerun' streams to")
+    p.add_argument("--export-dir", type=Path, default=None,
+                   help="root folder of the GUI's Export (default: ./pixviz-export)")
+    add_localization_args(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pixviz.commands.localize import localization_config
+    from pixviz.viewer.compute import Settings
+
+    conf = localization_config(args)
+    scene, ckpt = args.scene, args.ckpt
+    if scene is None:
+        scene, ckpt = default_scene_and_checkpoint()
+    return serve(scene, ckpt, host=args.host, port=args.port, device=conf.device, rerun=args.rerun,
+                 settings=Settings(conf.select, conf.pnp), export_dir=args.export_dir)
+
+
+def default_scene_and_checkpoint() -> tuple[Path, Path]:
+    """The embedded default scene and a checkpoint for it (made once; see :mod:`pixviz.defaults`)."""
+    try:
+        from pixviz import defaults
+    except ImportError:
+        raise PixvizError("give a SCENE (and a CKPT): the embedded default is not available in this build") from None
+    scene = defaults.ensure_scene("default")
+    return scene, defaults.ensure_checkpoint(scene, "default")
+
+
+def open_app(scene_dir: Path, ckpt: Path | None, *, host: str = "127.0.0.1", port: int = 8080, device: str = "auto",
+             rerun: bool = False, settings=None, export_dir: Path | None = None):
+    """Load the scene and checkpoint and start a :class:`~pixviz.viewer.app.ViewerApp` (not blocking)."""
+    from pixviz.localize import open_localizer
+    from pixviz.localizer import Localizer
+    from pixviz.scene import load_scene
+    from pixviz.viewer.app import ViewerApp
+
+    scene = load_scene(scene_dir)
+    if ckpt is not None:
+        if not Path(ckpt).is_file():
+            raise PixvizError("checkpoint not found", path=ckpt)
+        loc = open_localizer(scene, Path(ckpt), device=device)
+    else:
+        loc = Localizer(scene, model=None)
+    try:
+        return ViewerApp(scene, loc, host=host, port=port, settings=settings, export_dir=export_dir, rerun=rerun)
+    except OSError as e:
+        raise PixvizError(f"cannot serve on {host}:{port} ({e})") from None
+
+
+def serve(scene_dir: Path, ckpt: Path | None, *, host: str = "127.0.0.1", port: int = 8080, device: str = "auto",
+          rerun: bool = False, settings=None, export_dir: Path | None = None, rrd: Path | None = None) -> int:
+    """Start the viewer and block until Ctrl-C."""
+    app = open_app(scene_dir, ckpt, host=host, port=port, device=device, rerun=rerun, settings=settings,
+                   export_dir=export_dir)
+    print(f"pixviz view: open {app.url} (Ctrl-C to stop)", file=sys.stderr)
+    if rrd is not None:
+        print(f"pixviz view: the run's Rerun recording: rerun {rrd}", file=sys.stderr)
+    app.serve_forever()
+    return 0

@@ -1,0 +1,287 @@
+"""The viewer's computing side: localization on cached network outputs, a result cache, the split-wide runner.
+
+Everything here runs without Viser: :class:`Engine` wraps a :class:`~pixviz.localizer.Localizer` (which keeps the
+network outputs per image), memoizes results per ``(query, selection, PnP)`` and turns every error into a failed
+result; :class:`SplitRunner` re-localizes the whole test split in a background thread whenever the settings
+change, dropping stale work as soon as newer settings arrive.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections import OrderedDict
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pixviz.localizer import Localizer, QueryResult
+from pixviz.pnp import BACKENDS, PnPConfig
+from pixviz.selection import STRATEGIES, SelectConfig
+
+_logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Settings:
+    """One set of live settings (the viewer has two: A, and B for compare mode)."""
+
+    select: SelectConfig = field(default_factory=SelectConfig)
+    pnp: PnPConfig = field(default_factory=PnPConfig)
+
+    @property
+    def label(self) -> str:
+        s, p = self.select, self.pnp
+        if s.select == "pixselect":
+            what = f"pixselect T={s.threshold:g} R={s.nms} K={s.max_kps}"
+        elif s.select in ("high", "low", "random"):
+            what = f"{s.select} K={s.max_kps}"
+        else:
+            what = s.select
+        return f"{what} | {p.pnp} {p.reproj_threshold:g}px {p.iterations}it"
+
+
+def validate(settings: Settings) -> str | None:
+    """Why these settings cannot run (a failed result says so), or None."""
+    s, p = settings.select, settings.pnp
+    if s.select not in STRATEGIES:
+        return f"unknown strategy {s.select!r}"
+    if p.pnp not in BACKENDS:
+        return f"unknown PnP backend {p.pnp!r}"
+    if not np.isfinite(s.threshold):
+        return "threshold is not a number"
+    if s.nms < 0:
+        return f"NMS radius {s.nms} < 0"
+    if s.max_kps < 1:
+        return f"max keypoints {s.max_kps} < 1"
+    if not (np.isfinite(p.reproj_threshold) and p.reproj_threshold > 0):
+        return f"reprojection threshold {p.reproj_threshold} must be > 0"
+    if p.iterations < 1:
+        return f"RANSAC iterations {p.iterations} < 1"
+    return None
+
+
+def failed_result(loc: Localizer, name: str, settings: Settings, reason: str) -> QueryResult:
+    """A failed result carrying ``reason`` (for invalid settings or errors outside the localizer)."""
+    empty = np.zeros(0)
+    try:
+        gt = loc.scene.pose(name)
+    except Exception:  # noqa: BLE001 - an unknown name is itself the reason
+        gt = None
+    return QueryResult(name, f"failed: {reason}", None, gt, float("inf"), float("inf"), empty.astype(int),
+                       np.zeros((0, 2)), np.zeros((0, 3)), empty, empty.astype(bool),
+                       {"network": 0.0, "select": 0.0, "pnp": 0.0, "total": 0.0}, settings.select, settings.pnp)
+
+
+class _MemoMatcher:
+    """Wraps the localizer's SIFT matcher so that a query's SIFT matches are computed once.
+
+    The localizer passes the same (cached) RGB array of a query on every call, so the array's identity is the key;
+    the array is kept alive with its entry.
+    """
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+        self.map = inner.map
+        self._memo: dict[int, tuple[np.ndarray, dict]] = {}
+
+    def match(self, rgb_HW3: np.ndarray) -> dict:
+        hit = self._memo.get(id(rgb_HW3))
+        if hit is None or hit[0] is not rgb_HW3:
+            hit = (rgb_HW3, self.inner.match(rgb_HW3))
+            self._memo[id(rgb_HW3)] = hit
+        # The first call's extract/match times stand for the cached ones (what a fresh run costs).
+        return hit[1]
+
+    def __getattr__(self, item):
+        return getattr(self.inner, item)
+
+
+class Engine:
+    """Thread-safe localization with memoized results.
+
+    Args:
+        localizer: Keeps the network outputs; ``localizer.model`` may be None (then only ``sift`` runs).
+        cache_size: How many results to keep.
+    """
+
+    def __init__(self, localizer: Localizer, *, cache_size: int = 4096) -> None:
+        self.loc = localizer
+        self.scene = localizer.scene
+        self.cache_size = cache_size
+        self.lock = threading.RLock()
+        self._results: OrderedDict[tuple, QueryResult] = OrderedDict()
+        self._sift_memo_installed = False
+
+    @property
+    def has_network(self) -> bool:
+        return getattr(self.loc, "model", None) is not None or type(self.loc).prediction is not Localizer.prediction
+
+    def strategies(self) -> list[str]:
+        """The strategies this localizer can run: the heatmap ones need a network, ``sift`` a mapping database."""
+        from pixviz.mapping import DATABASE_NAME
+        from pixviz.selection import HEATMAP_STRATEGIES
+
+        out = list(HEATMAP_STRATEGIES) if self.has_network else []
+        if (self.scene.root / DATABASE_NAME).is_file():
+            out.append("sift")
+        return out
+
+    def cached(self, name: str, settings: Settings) -> QueryResult | None:
+        with self.lock:
+            return self._results.get((name, settings))
+
+    def localize(self, name: str, settings: Settings) -> QueryResult:
+        """The result of ``name`` under ``settings`` (memoized); never raises."""
+        key = (name, settings)
+        with self.lock:
+            hit = self._results.get(key)
+            if hit is not None:
+                self._results.move_to_end(key)
+                return hit
+            reason = validate(settings)
+            if reason is None and settings.select.select != "sift" and not self.has_network:
+                reason = f"strategy {settings.select.select!r} needs a checkpoint (only sift runs without one)"
+            if reason is not None:
+                res = failed_result(self.loc, name, settings, f"invalid setting: {reason}")
+            else:
+                try:
+                    if settings.select.select == "sift" and not self._sift_memo_installed:
+                        self.loc._sift = _MemoMatcher(self.loc.sift)  # see the module's docstring of _MemoMatcher
+                        self._sift_memo_installed = True
+                    res = self.loc.localize(name, settings.select, settings.pnp)
+                except Exception as e:  # noqa: BLE001 - user errors (no database) too: a failed result, not a crash
+                    _logger.warning("query %s: %s", name, e)
+                    res = failed_result(self.loc, name, settings, str(e) or type(e).__name__)
+            self._results[key] = res
+            if len(self._results) > self.cache_size:
+                self._results.popitem(last=False)
+            return res
+
+    def prediction(self, name: str):
+        """The cached network outputs of ``name``, or None without a network."""
+        if not self.has_network:
+            return None
+        with self.lock:
+            try:
+                return self.loc.prediction(name)
+            except Exception as e:  # noqa: BLE001
+                _logger.warning("prediction %s: %s", name, e)
+                return None
+
+    def timed_localize(self, name: str, settings: Settings) -> tuple[QueryResult, float]:
+        """Like :meth:`localize`, bypassing the result cache; returns the result and its wall time in ms."""
+        with self.lock:
+            self._results.pop((name, settings), None)
+            t0 = time.perf_counter()
+            r = self.localize(name, settings)
+            return r, (time.perf_counter() - t0) * 1e3
+
+
+class SplitRunner:
+    """Localizes every test query with the current settings in a background thread.
+
+    ``request(settings_by_label)`` starts a new pass ``debounce_s`` after the last request (dropping the previous
+    pass at its next query);
+    ``on_progress(done, total)`` and ``on_done(results_by_label)`` are called from the runner's thread.
+    """
+
+    def __init__(self, engine: Engine, names: list[str], *, on_progress: Callable[[int, int], None] | None = None,
+                 on_done: Callable[[dict[str, dict[str, QueryResult]]], None] | None = None,
+                 debounce_s: float = 0.15) -> None:
+        self.engine = engine
+        self.debounce_s = debounce_s
+        self.names = list(names)
+        self.on_progress = on_progress
+        self.on_done = on_done
+        self._cond = threading.Condition()
+        self._want: dict[str, Settings] | None = None
+        self._requested_at = 0.0
+        self._gen = 0
+        self._done_gen = 0
+        self._stop = False
+        self.results: dict[str, dict[str, QueryResult]] = {}
+        self.last_pass_ms = float("nan")
+        self._thread = threading.Thread(target=self._run, name="pixviz-split", daemon=True)
+        self._thread.start()
+
+    def request(self, settings_by_label: dict[str, Settings]) -> int:
+        with self._cond:
+            self._gen += 1
+            self._want = dict(settings_by_label)
+            self._requested_at = time.monotonic()
+            self._cond.notify_all()
+            return self._gen
+
+    @property
+    def busy(self) -> bool:
+        with self._cond:
+            return self._done_gen != self._gen
+
+    def wait(self, timeout: float | None = None) -> bool:
+        """Wait until the latest request is done; False on timeout."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self._cond:
+            while self._done_gen != self._gen and not self._stop:
+                left = None if deadline is None else deadline - time.monotonic()
+                if left is not None and left <= 0:
+                    return False
+                self._cond.wait(left)
+            return self._done_gen == self._gen
+
+    def stop(self) -> None:
+        with self._cond:
+            self._stop = True
+            self._cond.notify_all()
+        self._thread.join(timeout=5)
+
+    def _run(self) -> None:
+        while True:
+            with self._cond:
+                while not self._stop and (self._want is None or self._done_gen == self._gen):
+                    self._cond.wait()
+                # Debounce: while requests keep coming (a slider being dragged), let the foreground have the CPU.
+                while not self._stop and time.monotonic() - self._requested_at < self.debounce_s:
+                    self._cond.wait(self.debounce_s - (time.monotonic() - self._requested_at))
+                if self._stop:
+                    return
+                gen, want = self._gen, dict(self._want)
+            t0 = time.perf_counter()
+            out: dict[str, dict[str, QueryResult]] = {label: {} for label in want}
+            total = len(self.names) * len(want)
+            done, stale = 0, False
+            last_report = 0.0
+            for name in self.names:
+                for label, settings in want.items():
+                    with self._cond:
+                        if self._stop:
+                            return
+                        stale = gen != self._gen
+                    if stale:
+                        break
+                    out[label][name] = self.engine.localize(name, settings)
+                    done += 1
+                    now = time.perf_counter()
+                    if self.on_progress is not None and (now - last_report > 0.2 or done == total):
+                        last_report = now
+                        self._safe(self.on_progress, done, total)
+                if stale:
+                    break
+            if stale:
+                continue
+            self.last_pass_ms = (time.perf_counter() - t0) * 1e3
+            self.results = out
+            if self.on_done is not None:
+                self._safe(self.on_done, out)
+            with self._cond:
+                self._done_gen = gen
+                self._cond.notify_all()
+
+    @staticmethod
+    def _safe(fn, *args) -> None:
+        try:
+            fn(*args)
+        except Exception:  # noqa: BLE001 - the runner must survive a broken callback
+            _logger.exception("split runner callback")

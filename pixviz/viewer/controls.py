@@ -1,0 +1,92 @@
+"""GUI controls for one set of live settings (strategy, threshold, NMS radius, max keypoints, PnP backend,
+reprojection threshold, RANSAC iterations), read back as a :class:`~pixviz.viewer.compute.Settings`."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+
+import viser
+
+from pixviz.pnp import BACKENDS, PnPConfig
+from pixviz.selection import SelectConfig
+from pixviz.viewer.compute import Settings
+
+STRATEGY_HINTS = {
+    "pixselect": "NMS maxima with score >= threshold, at most K (the method)",
+    "high": "top K NMS maxima with score > 0.7 (paper's set 1)",
+    "low": "K NMS-suppressed cells with scores around 0.4 (paper's set 2)",
+    "dense": "a uniform grid of 4800 cells (what DSAC*/ACE use)",
+    "random": "K random cells (a control)",
+    "sift": "SIFT matched to the map's descriptors (no network)",
+}
+
+
+class SettingsControls:
+    """The handles of one settings set; ``on_change`` is called after any of them changes.
+
+    Args:
+        gui: ``server.gui`` (the controls go into the current container).
+        initial: Initial values.
+        strategies: The strategies offered (the localizer decides which can run).
+    """
+
+    def __init__(self, gui: viser.GuiApi, initial: Settings, strategies: list[str],
+                 on_change: Callable[[viser.GuiEvent | None], None]) -> None:
+        s, p = initial.select, initial.pnp
+        self._base = initial
+        strategy = s.select if s.select in strategies else strategies[0]
+        self.strategy = gui.add_dropdown("strategy", strategies, initial_value=strategy,
+                                         hint="; ".join(f"{k}: {STRATEGY_HINTS[k]}" for k in strategies))
+        self.threshold = gui.add_slider("threshold", 0.0, 1.0, 0.01, float(s.threshold),
+                                        hint="pixselect: minimum heatmap score of a keypoint")
+        self.nms = gui.add_slider("NMS radius", 0, 10, 1, int(s.nms), hint="non-maximum suppression radius (cells)")
+        self.max_kps = gui.add_slider("max keypoints", 10, 5000, 10, int(min(max(s.max_kps, 10), 5000)),
+                                      hint="K: at most this many keypoints (pixselect, high, low, random)")
+        self.pnp = gui.add_dropdown("PnP backend", list(BACKENDS), initial_value=p.pnp)
+        self.reproj = gui.add_slider("reproj. threshold px", 0.5, 30.0, 0.5, float(p.reproj_threshold),
+                                     hint="RANSAC inlier threshold (pixels)")
+        self.iterations = gui.add_number("RANSAC iterations", int(p.iterations), min=1, max=100000, step=1)
+        self.handles = [self.strategy, self.threshold, self.nms, self.max_kps, self.pnp, self.reproj, self.iterations]
+        for h in self.handles:
+            h.on_update(on_change)
+        self.strategy.on_update(lambda _e: self._enable())
+        self._enable()
+
+    def _enable(self) -> None:
+        st = self.strategy.value
+        self.threshold.disabled = st != "pixselect"
+        self.nms.disabled = st not in ("pixselect", "high", "low")
+        self.max_kps.disabled = st in ("dense", "sift")
+
+    def read(self) -> Settings:
+        """The settings as the handles hold them now (unvalidated: bad values give a failed result)."""
+        sel = dataclasses.replace(self._base.select, select=str(self.strategy.value),
+                                  threshold=float(self.threshold.value), nms=int(self.nms.value),
+                                  max_kps=int(self.max_kps.value))
+        pnp = dataclasses.replace(self._base.pnp, pnp=str(self.pnp.value), reproj_threshold=float(self.reproj.value),
+                                  iterations=int(self.iterations.value))
+        return Settings(sel, pnp)
+
+    def set(self, **values) -> None:
+        """Set handles by field name (``select``/``strategy``, ``threshold``, ``nms``, ``max_kps``, ``pnp``,
+        ``reproj_threshold``, ``iterations``); each runs the callbacks like a change in the browser."""
+        names = {"select": self.strategy, "strategy": self.strategy, "threshold": self.threshold, "nms": self.nms,
+                 "max_kps": self.max_kps, "pnp": self.pnp, "reproj_threshold": self.reproj,
+                 "iterations": self.iterations}
+        for k, v in values.items():
+            if k not in names:
+                raise KeyError(f"unknown setting {k!r}")
+            names[k].value = v
+
+
+def default_settings_b(a: Settings, strategies: list[str]) -> Settings:
+    """The comparison set's start: dense vs the learned selection, or another PnP backend for sift only."""
+    if "dense" in strategies and a.select.select != "dense":
+        return Settings(dataclasses.replace(a.select, select="dense"), a.pnp)
+    other = "pixselect" if "pixselect" in strategies and a.select.select != "pixselect" else a.select.select
+    pnp = a.pnp if other != a.select.select else PnPConfig(pnp="pycolmap", reproj_threshold=a.pnp.reproj_threshold)
+    return Settings(dataclasses.replace(a.select, select=other), pnp)
+
+
+__all__ = ["SettingsControls", "default_settings_b", "SelectConfig", "PnPConfig"]
