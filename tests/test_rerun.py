@@ -1,0 +1,382 @@
+"""Rerun recordings of localization and training: contents read back, layouts, the CLI, and a real browser.
+
+Results come from oracle predictions (exact scene coordinates of a wavy surface seen by each GT camera, with a
+share of outliers), so no trained network is needed. The browser test drives Debian's chromium with Playwright
+against a web viewer bound to 127.0.0.1 and checks that the 3D view is drawn.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pycolmap
+import pytest
+
+from pixviz.geometry import unproject
+from pixviz.localizer import Localizer, Prediction
+from pixviz.pnp import PnPConfig
+from pixviz.scene import load_scene
+from pixviz.selection import SelectConfig
+
+from .helpers import ROOT, TEMPLE, run_cli, temple_subset
+
+rr = pytest.importorskip("rerun")
+from pixviz.rerun_log import LAYOUTS, RunRecorder, record_run  # noqa: E402
+from pixviz.rerun_log.common import GREEN, RED  # noqa: E402
+from pixviz.rerun_log.readback import read_recording  # noqa: E402
+
+pytestmark = pytest.mark.skipif(not TEMPLE.is_dir(), reason="shared data (templeRing_colmap) not found")
+
+N_POINTS = 400
+GREEN_RGBA = (GREEN[0] << 24) | (GREEN[1] << 16) | (GREEN[2] << 8) | 255
+RED_RGBA = (RED[0] << 24) | (RED[1] << 16) | (RED[2] << 8) | 255
+CHROMIUM = Path("/usr/bin/chromium")
+BROWSER_ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--disable-background-networking",
+                "--disable-component-update", "--disable-sync", "--no-first-run",
+                "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1, EXCLUDE localhost"]
+
+
+@pytest.fixture(autouse=True, scope="module")
+def _no_telemetry():
+    os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
+    from pixviz.rerun_log.serve import disable_analytics
+
+    disable_analytics()
+
+
+def oracle_prediction(scene, name: str, *, stride: int = 16, outliers: float = 0.3, seed: int = 0) -> Prediction:
+    """What a perfect network would predict for a wavy surface in front of the GT camera, with outliers."""
+    cam, pose = scene.camera(name), scene.pose(name)
+    rng = np.random.default_rng(seed)
+    h, w = cam.height // stride, cam.width // stride
+    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+    uv = np.stack([(jj + 0.5) * stride, (ii + 0.5) * stride], -1).astype(np.float64)
+    depth = max(float(pose.transform(np.zeros((1, 3)))[0, 2]), 0.1)  # the scene's origin is in front
+    d = depth * (1 + 0.1 * np.sin(uv[..., 0] / 40) + 0.05 * np.cos(uv[..., 1] / 30))
+    xyz = unproject(cam, pose, uv.reshape(-1, 2), d.ravel()).reshape(h, w, 3)
+    bad = rng.random((h, w)) < outliers
+    xyz[bad] += rng.normal(0, 0.3 * depth, (bad.sum(), 3))
+    return Prediction(rng.random((h, w)).astype(np.float32), xyz.astype(np.float32), uv, network_ms=1.0)
+
+
+class OracleLocalizer:
+    """A :class:`Localizer` on oracle predictions; ``fail`` names get an empty heatmap (too few keypoints)."""
+
+    def __init__(self, scene, fail: set[str] = frozenset()):
+        self.loc = Localizer(scene, model=None)
+        self.scene, self.fail, self.results = scene, set(fail), []
+        for k, name in enumerate(scene.names):
+            pred = oracle_prediction(scene, name, seed=k)
+            if name in fail:
+                pred.heatmap_hw[:] = 0.0
+            self.loc._cache[name] = pred
+
+    def prediction(self, name):
+        return self.loc.prediction(name)
+
+    def localize(self, name, sel, pnp):
+        res = self.loc.localize(name, sel, pnp)
+        self.results.append(res)
+        return res
+
+
+@pytest.fixture(scope="module")
+def small_scene(tmp_path_factory):
+    """templeRing with 6 train and 3 test images, plus a few hundred points (its model has none)."""
+    root = temple_subset(tmp_path_factory.mktemp("temple"), n_train=6, n_test=3)
+    scene = load_scene(root)
+    rng = np.random.default_rng(0)
+    for p in rng.normal(0, 0.05, (N_POINTS, 3)):
+        scene.reconstruction.add_point3D(p, pycolmap.Track(), rng.integers(0, 255, 3).astype(np.uint8))
+    return scene
+
+
+SEL = SelectConfig(threshold=0.3, nms=1, max_kps=150)
+
+
+@pytest.fixture(scope="module")
+def recorded(small_scene, tmp_path_factory):
+    """A recording of the test split, the second query failing, compared with the dense strategy."""
+    scene = small_scene
+    fail = {scene.test_names[1]}
+    loc = OracleLocalizer(scene, fail=fail)
+    out = tmp_path_factory.mktemp("rec") / "run.rrd"
+    history = [{"iteration": i, "stage": "3d" if i <= 20 else "joint", "l_3d": 1.0 / i, "total": 1.0 / i,
+                "lr": 1e-3} for i in range(5, 45, 5)]
+    stats = record_run(out, scene, loc, scene.test_names, SEL, PnPConfig(), compare_with="dense", layout="compare",
+                       max_points=300, history=history)
+    return out, stats, loc.results, scene
+
+
+def test_recording_has_expected_entities_and_counts(recorded):
+    path, stats, results, scene = recorded
+    assert stats.n_queries == 3 and stats.n_ok == {"A": 2, "B": 3}
+    assert path.is_file() and path.stat().st_size == stats.bytes
+    assert stats.bytes < 3_000_000  # 3 JPEG-compressed 640x480 queries (x3 images each) and a small cloud
+    c = read_recording(path)
+    assert c.application_id == "pixviz" and c.blueprints == 1  # written with its default blueprint
+
+    # static scene: the capped cloud (central 98% per axis first), 6 train frustums, upright transform
+    assert 250 <= c.count("/world/points", "Points3D:positions", None) <= 300 and stats.n_points <= 300
+    assert len([e for e in c.entities if e.startswith("/world/train/cam_")]) == 6
+    assert c.at("/world", "Transform3D:mat3x3", None) is not None
+    assert c.at("/", "ViewCoordinates:xyz", None) is not None
+
+    by_slot = {"A": results[0::2], "B": results[1::2]}  # the recorder localizes A then B per image
+    for i, name in enumerate(scene.test_names):
+        assert c.count("/world/query/gt/image", "EncodedImage:blob", i) == 1
+        assert c.at("/world/query/gt/image", "EncodedImage:media_type", i) == ["image/jpeg"]
+        for e in ("/world/query/gt/heatmap", "/world/query/gt/overlay"):
+            assert c.count(e, "EncodedImage:blob", i) == 1
+        assert c.at("/world/query/gt", "Pinhole:image_from_camera", i) is not None
+        assert c.at("/world/query/label", "Points3D:labels", i) == [name]
+        assert name in c.at("/query/info", "TextDocument:text", i)[0]
+        for slot, rs in by_slot.items():
+            r = rs[i]
+            assert r.name == name
+            kp = f"/world/query/gt/{slot}/keypoints"
+            assert c.count(kp, "Points2D:positions", i) == r.n_keypoints
+            assert sum(c.at(kp, "inlier", i)) == r.n_inliers
+            assert c.count(kp, "score", i) == r.n_keypoints
+            assert np.allclose(c.at(kp, "score", i), r.scores_N)
+            colors = c.at(kp, "Points2D:colors", i)  # packed RGBA
+            assert colors.count(GREEN_RGBA) == r.n_inliers and colors.count(RED_RGBA) == r.n_keypoints - r.n_inliers
+            assert c.count(f"/world/query/{slot}/points", "Points3D:positions", i) == r.n_keypoints
+            assert c.at(f"/metrics/count/{slot}/keypoints", "Scalars:scalars", i) == [r.n_keypoints]
+            assert c.at(f"/metrics/count/{slot}/inliers", "Scalars:scalars", i) == [r.n_inliers]
+            assert c.at(f"/metrics/ms/{slot}/pnp", "Scalars:scalars", i) is not None
+            est = f"/world/query/{slot}/est"
+            if r.ok:
+                assert c.at(est, "Pinhole:image_from_camera", i) is not None
+                assert c.at(f"/metrics/t_err/{slot}", "Scalars:scalars", i) == pytest.approx([r.t_err])
+                assert c.at(f"/world/query/gt/{slot}/status", "Boxes2D:sizes", i) is None
+            else:  # a failure: the estimate is cleared, a red box and the reason over the image, a marker
+                assert r.status == "failed: too few keypoints"
+                assert c.at(est, "Clear:is_recursive", i) == [True]
+                assert c.at(est, "Pinhole:image_from_camera", i) is None
+                label = c.at(f"/world/query/gt/{slot}/status", "Boxes2D:labels", i)[0]
+                assert "FAILED" in label
+                assert c.at(f"/metrics/t_err/{slot}_failed", "Scalars:scalars", i) == [0.0]
+                assert "FAILED" in c.at("/query/info", "TextDocument:text", i)[0]
+    # overview: every query at once; training curve from the checkpoint history
+    assert c.count("/world/summary/gt", "Points3D:positions", None) == 3
+    assert c.count("/world/summary/A/est", "Points3D:positions", None) == 2
+    assert c.count("/world/summary/A/failed", "Points3D:positions", None) == 1
+    assert "pixselect" in c.at("/run/summary", "TextDocument:text", None)[0]
+    t = read_recording(path, timeline="iteration")
+    assert t.steps("/train/loss/l_3d/3d", "Scalars:scalars") == [5, 10, 15, 20]
+    assert t.steps("/train/loss/l_3d/joint", "Scalars:scalars") == [25, 30, 35, 40]
+
+
+def test_rrd_verifies_with_the_rerun_cli(recorded):
+    from pixviz.rerun_log.serve import rerun_binary
+
+    proc = subprocess.run([rerun_binary(), "rrd", "verify", str(recorded[0])], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+
+
+def test_scene_up_and_subsampling(small_scene):
+    from pixviz.rerun_log.scene import rotation_to_z, scene_up, subsample_points
+
+    up = scene_up(small_scene)
+    assert np.linalg.norm(up) == pytest.approx(1.0)
+    R = rotation_to_z(up)
+    assert np.allclose(R @ up, [0, 0, 1], atol=1e-9) and np.allclose(R.T @ R, np.eye(3), atol=1e-9)
+    assert np.allclose(rotation_to_z([0, 0, -1.0]) @ [0, 0, -1.0], [0, 0, 1])
+    xyz = np.random.default_rng(0).normal(size=(10_000, 3))
+    xyz[0] = 1e6  # a stray point is dropped
+    idx = subsample_points(xyz, 1000)
+    assert len(idx) == 1000 and 0 not in idx and len(set(idx)) == 1000
+
+
+def test_layouts_build_and_load(tmp_path):
+    from rerun.chunk import RrdReader
+
+    proc = subprocess.run([sys.executable, str(ROOT / "layouts" / "build.py"), str(tmp_path)], capture_output=True,
+                          text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    for folder in (tmp_path, ROOT / "layouts"):  # freshly built and the committed ones
+        for name in LAYOUTS:
+            path = folder / f"{name}.rbl"
+            assert path.is_file() and 1_000 < path.stat().st_size < 1_000_000
+            reader = RrdReader(str(path))
+            bps = reader.blueprints()
+            assert len(bps) == 1 and bps[0].application_id == "pixviz" and not reader.recordings()
+            assert len(reader.store(store=bps[0])) > 0
+
+
+def test_recorder_single_strategy_layouts(small_scene, tmp_path):
+    loc = OracleLocalizer(small_scene)
+    for layout in LAYOUTS:
+        out = tmp_path / f"{layout}.rrd"
+        with RunRecorder(out, small_scene, layout=layout, labels={"A": "pixselect"}, max_points=50) as rec:
+            name = small_scene.test_names[0]
+            rec.add({"A": loc.localize(name, SEL, PnPConfig())}, loc.prediction(name))
+        c = read_recording(out)
+        assert c.blueprints == 1 and c.count("/world/points", "Points3D:positions", None) <= 50
+        assert "/world/query/B/est" not in c.entities
+
+
+def test_training_logger_curves_and_probe(small_scene, tmp_path):
+    pytest.importorskip("pixviz.network")
+    from pixviz.network import build_model
+    from pixviz.rerun_log.training import training_hook
+
+    model = build_model("tiny", np.zeros(3), 0.1)
+    hook = training_hook(small_scene, None, out=tmp_path / "ckpt.pt", probe_every=3)
+    for it in range(1, 8):
+        stage = "3d" if it <= 4 else "joint"
+        losses = {"l_3d": 1.0 / it, "l_rep": 10.0 / it, "total": 1.0 / it, "lr": 1e-3}
+        if stage == "joint":
+            losses["l_sim"] = 0.5
+        hook(it, stage, losses, model)
+    hook.rec.flush()
+    hook.rec.disconnect()
+    c = read_recording(tmp_path / "ckpt.rrd", timeline="iteration")
+    assert c.blueprints == 1
+    assert c.steps("/train/loss/l_3d/3d", "Scalars:scalars") == [1, 2, 3, 4]
+    assert c.steps("/train/loss/l_3d/joint", "Scalars:scalars") == [5, 6, 7]
+    assert c.steps("/train/loss/l_sim/joint", "Scalars:scalars") == [5, 6, 7]
+    assert c.steps("/train/other/lr", "Scalars:scalars") == list(range(1, 8))
+    assert c.steps("/train/probe/heatmap", "Image:buffer") == [1, 3, 6]  # first call, then every 3
+    assert c.steps("/train/probe/coord_err", "Image:buffer") == [1, 3, 6]
+    assert c.count("/train/probe/image", "EncodedImage:blob", None) == 1
+    assert model.training is not False  # left as it was
+
+
+def _tiny_checkpoint(scene_root: Path, out: Path) -> Path:
+    pytest.importorskip("pixviz.checkpoint")
+    from pixviz.checkpoint import save_checkpoint
+    from pixviz.network import build_model
+
+    scene = load_scene(scene_root)
+    model = build_model("tiny", np.zeros(3), 0.1)
+    hist = [{"iteration": 10, "stage": "3d", "l_3d": 0.5, "total": 0.5, "lr": 1e-3}]
+    return save_checkpoint(out, model, scene_fingerprint=scene.fingerprint(), history=hist)
+
+
+def test_record_cli(small_scene, tmp_path):
+    ckpt = _tiny_checkpoint(small_scene.root, tmp_path / "tiny.pt")
+    out = tmp_path / "cli.rrd"
+    proc = run_cli("record", small_scene.root, ckpt, "-o", out, "--compare-with", "dense", "--limit", "2",
+                   "--threshold", "0.0", check=True)
+    assert "2 queries" in proc.stdout and out.is_file()
+    c = read_recording(out)
+    assert c.blueprints == 1 and c.steps("/world/query/gt/image", "EncodedImage:blob") == [0, 1]
+    assert c.count("/world/query/gt/B/keypoints", "Points2D:positions", 0) > 0
+    bad = run_cli("record", small_scene.root, tmp_path / "missing.pt", "-o", out)
+    assert bad.returncode == 2 and "missing.pt" in bad.stderr and "Traceback" not in bad.stderr
+    bad = run_cli("record", small_scene.root, ckpt, "-o", tmp_path / "x.txt")
+    assert bad.returncode == 2 and ".rrd" in bad.stderr
+
+
+# --- the web viewer in a real browser ---------------------------------------------------------------------------
+def _listening_addresses(port: int) -> set[str]:
+    """Local addresses of sockets listening on ``port`` (from /proc/net/tcp and tcp6)."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            parts = line.split()
+            addr, p = parts[1].rsplit(":", 1)
+            if int(p, 16) == port and parts[3] == "0A":  # LISTEN
+                found.add(addr)
+    return found
+
+
+def _group_alive(pgid: int) -> bool:
+    try:
+        os.killpg(pgid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def test_web_viewer_binds_loopback_and_stops(recorded):
+    from pixviz.rerun_log.serve import WebViewer
+
+    viewer = WebViewer([recorded[0]]).start()
+    try:
+        pgid = os.getpgid(viewer.proc.pid)
+        for port in (viewer.grpc_port, viewer.web_port):
+            assert _listening_addresses(port) == {"0100007F"}  # 127.0.0.1 only
+        assert viewer.url.startswith("http://127.0.0.1:")
+    finally:
+        viewer.stop()
+    deadline = time.monotonic() + 10
+    while _group_alive(pgid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _group_alive(pgid)
+    assert not _listening_addresses(viewer.grpc_port) and not _listening_addresses(viewer.web_port)
+
+
+def _scene_is_drawn(png: bytes) -> tuple[bool, str]:
+    """The 3D view (left 58%, below the top bar, above the plots) shows the recording, not a loading screen:
+    many distinct colours, and the GT camera's green (frustum and name label)."""
+    import cv2
+
+    img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1].astype(np.int32)
+    H, W = img.shape[:2]
+    region = img[int(0.08 * H): int(0.62 * H), : int(0.58 * W)]
+    quant = region // 16
+    distinct = len(np.unique(quant[..., 0] * 256 + quant[..., 1] * 16 + quant[..., 2]))
+    green = int((np.abs(region - np.array([40, 200, 60])).sum(-1) < 90).sum())
+    std = float(region.std())
+    ok = distinct >= 40 and green >= 20 and std > 8
+    return ok, f"distinct colours {distinct}, green px {green}, std {std:.1f}"
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_web_viewer_draws_the_scene_in_chromium(small_scene, tmp_path):
+    if not CHROMIUM.is_file():
+        pytest.skip(f"no chromium at {CHROMIUM}: the browser test needs Debian's chromium package")
+    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (python) is not installed")
+    from pixviz.rerun_log.serve import WebViewer
+
+    loc = OracleLocalizer(small_scene)
+    path = tmp_path / "one.rrd"
+    record_run(path, small_scene, loc, small_scene.test_names[:1], SEL, PnPConfig(), layout="inspect",
+               max_points=300)
+    shot = tmp_path / "viewer.png"
+    with WebViewer([path]) as viewer:
+        pgid = os.getpgid(viewer.proc.pid)
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=BROWSER_ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 1280, "height": 800})
+                page.goto(viewer.url, wait_until="load", timeout=120_000)
+                page.wait_for_selector("canvas", state="visible", timeout=180_000)
+                deadline, ok, why = time.monotonic() + 300, False, "no screenshot"
+                while time.monotonic() < deadline:
+                    png = page.screenshot()
+                    ok, why = _scene_is_drawn(png)
+                    if ok:
+                        time.sleep(5)  # images decode asynchronously: let them land, then keep the final frame
+                        png = page.screenshot()
+                        ok, why = _scene_is_drawn(png)
+                        if ok:
+                            break
+                    time.sleep(3)
+                shot.write_bytes(png)
+                if os.environ.get("PIXVIZ_KEEP_SCREENSHOT"):
+                    shutil.copy(shot, os.environ["PIXVIZ_KEEP_SCREENSHOT"])
+            finally:
+                browser.close()
+    assert ok, f"the 3D view was not drawn: {why} (screenshot {shot})"
+    deadline = time.monotonic() + 10
+    while _group_alive(pgid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _group_alive(pgid), "the rerun server's process group outlived the test"
