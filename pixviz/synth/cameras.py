@@ -1,0 +1,126 @@
+"""Camera intrinsics and walking paths.
+
+A sequence is a person walking across the square with a phone at eye height, filming the buildings: the walk turns
+smoothly and avoids lawns and trunks, the view sweeps slowly along the facades, with a little pitch, roll and bob.
+Train and test sequences are separate walks (Cambridge Landmarks style), so test poses are never train poses.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pycolmap
+
+from pixviz.geometry import Pose
+from pixviz.synth.config import SynthConfig
+from pixviz.synth.world import BUILDINGS, LAWNS, TREES, WALK_BOX
+
+
+def make_camera(conf: SynthConfig) -> pycolmap.Camera:
+    """A phone-like camera: ``hfov_deg`` horizontally, principal point at the centre; SIMPLE_RADIAL with k1 =
+    ``distortion`` when that is non-zero, PINHOLE otherwise."""
+    W, H = conf.width, conf.height
+    f = 0.5 * W / np.tan(np.radians(conf.hfov_deg) / 2)
+    if conf.distortion:
+        return pycolmap.Camera(model="SIMPLE_RADIAL", width=W, height=H, params=[f, W / 2, H / 2, conf.distortion])
+    return pycolmap.Camera(model="PINHOLE", width=W, height=H, params=[f, f, W / 2, H / 2])
+
+
+@dataclass(frozen=True)
+class Sequence:
+    name: str  # "seq3"
+    split: str  # "train" or "test"
+    poses: list[Pose]
+
+    def image_names(self) -> list[str]:
+        return [f"{self.name}/frame{i:05d}.png" for i in range(len(self.poses))]
+
+
+def _free(p: np.ndarray, margin: float = 1.0) -> bool:
+    x, y = p
+    x0, x1, y0, y1 = WALK_BOX
+    if not (x0 < x < x1 and y0 < y < y1):
+        return False
+    for lx0, lx1, ly0, ly1 in LAWNS:
+        if lx0 - margin < x < lx1 + margin and ly0 - margin < y < ly1 + margin:
+            return False
+    return all(np.hypot(x - tx, y - ty) > r * 0.6 + margin for tx, ty, r, _ in TREES)
+
+
+def _facade_distance(p: np.ndarray, yaw: float) -> float:
+    """Distance from ``p`` along the ground direction ``yaw`` to the first building (60 m if none)."""
+    d = np.array([np.cos(yaw), np.sin(yaw)])
+    best = 60.0
+    for b in BUILDINGS:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1 = (np.array([b.x0, b.y0]) - p) / d
+            t2 = (np.array([b.x1, b.y1]) - p) / d
+        tmin, tmax = np.nanmax(np.minimum(t1, t2)), np.nanmin(np.maximum(t1, t2))
+        if tmax >= max(tmin, 0):
+            best = min(best, max(tmin, 0.0))
+    return best
+
+
+def _smooth_noise(rng: np.random.Generator, n: int, sigma: float, corr: float = 0.85) -> np.ndarray:
+    """An AR(1) sequence with stationary std ``sigma``."""
+    out = np.empty(n)
+    x = rng.normal(0, sigma)
+    for i in range(n):
+        x = corr * x + np.sqrt(1 - corr**2) * rng.normal(0, sigma)
+        out[i] = x
+    return out
+
+
+def walk(rng: np.random.Generator, n: int, step: float, eye_height: float) -> list[Pose]:
+    """One walking sequence of ``n`` poses."""
+    for _ in range(1000):
+        p = rng.uniform([WALK_BOX[0], WALK_BOX[2]], [WALK_BOX[1], WALK_BOX[3]])
+        if _free(p, 1.5):
+            break
+    heading = rng.uniform(0, 2 * np.pi)
+    # The view: starts towards a building 10-40 m away, then sweeps at a steady rate with some wobble.
+    cands = rng.uniform(0, 2 * np.pi, 24)
+    good = [a for a in cands if 10.0 <= _facade_distance(p, a) <= 40.0]
+    yaw = good[0] if good else cands[0]
+    rate = rng.choice([-1, 1]) * rng.uniform(0.015, 0.05) * step
+    yaw_noise = _smooth_noise(rng, n, 0.12)
+    pitch_noise = _smooth_noise(rng, n, np.radians(1.5))
+    roll = _smooth_noise(rng, n, np.radians(1.5))
+    target_h = rng.uniform(2.5, 5.0)
+    height = eye_height + rng.normal(0, 0.04)
+    phase = rng.uniform(0, 2 * np.pi)
+    poses = []
+    for k in range(n):
+        if k:
+            heading += rng.normal(0, 0.12)
+            for turn in [0.0] + [s * a for a in np.arange(0.3, np.pi + 0.01, 0.3) for s in (1, -1)]:
+                q = p + step * np.array([np.cos(heading + turn), np.sin(heading + turn)])
+                if _free(q):
+                    heading += turn
+                    p = q
+                    break
+            yaw += rate
+        y = yaw + yaw_noise[k]
+        dist = _facade_distance(p, y)
+        pitch = np.clip(np.arctan2(target_h - height, dist), np.radians(-2), np.radians(12)) + pitch_noise[k]
+        eye = np.array([p[0], p[1], height + 0.025 * np.sin(phase + k * step / 0.7 * np.pi)])
+        fwd = np.array([np.cos(pitch) * np.cos(y), np.cos(pitch) * np.sin(y), np.sin(pitch)])
+        base = Pose.look_at(eye, eye + fwd)
+        c, s = np.cos(roll[k]), np.sin(roll[k])
+        Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+        poses.append(Pose.from_center(Rz @ base.R, eye))
+    return poses
+
+
+def sequences(conf: SynthConfig) -> list[Sequence]:
+    """Train sequences ``seq1..seqK``, then test sequences ``seqK+1..``; separate walks."""
+    out = []
+    k = 1
+    for split, n_seqs, per_seq in (("train", conf.n_train_seqs, conf.train_per_seq),
+                                   ("test", conf.n_test_seqs, conf.test_per_seq)):
+        for _ in range(n_seqs):
+            rng = np.random.default_rng([conf.seed, 3, k])
+            out.append(Sequence(f"seq{k}", split, walk(rng, per_seq, conf.step, conf.eye_height)))
+            k += 1
+    return out

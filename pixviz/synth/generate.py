@@ -1,0 +1,163 @@
+"""``pixviz synth``: render the embedded landmark scene and map it.
+
+Writes a scene folder in the COLMAP format (SPEC.md, format 1)::
+
+    OUT/images/seqK/frameNNNNN.png      RGB
+    OUT/depth/seqK/frameNNNNN.npy       z-depth, float32, metres; inf where the ray meets the sky
+    OUT/semantics/seqK/frameNNNNN.png   class map, uint8; classes in OUT/semantics/legend.json
+    OUT/train.txt, OUT/test.txt         the split (separate walks)
+    OUT/sparse/0/                       GT poses and intrinsics; 3D points from `pixviz map` (pycolmap)
+    OUT/database.db                     the mapping step's features and matches
+    OUT/synth.json                      the configuration and per-image settings (exposure, occluders)
+
+Everything is written to a temporary folder beside OUT and moved into place only when complete; an existing OUT is
+replaced only with ``overwrite``. The same configuration (seed included) gives the same bytes for everything
+rendered.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import logging
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pixviz import __version__, progress
+from pixviz.errors import PixvizError
+from pixviz.io_utils import atomic_write_text, is_writable_dir
+from pixviz.synth.config import PRESETS, SynthConfig, preset  # noqa: F401  (re-exported)
+
+_logger = logging.getLogger(__name__)
+
+META_FILE = "synth.json"
+
+
+def legend() -> dict:
+    from pixviz.synth.world import CLASSES
+
+    return {"classes": [{"id": i, "name": n, "color": list(c)} for i, n, c in CLASSES]}
+
+
+def _write_png(path: Path, img: np.ndarray) -> None:
+    # Inside the temporary scene folder: no per-file atomic rename or fsync needed (the folder is swapped whole).
+    arr = cv2.cvtColor(img, cv2.COLOR_RGB2BGR) if img.ndim == 3 else img
+    ok, buf = cv2.imencode(".png", arr)
+    if not ok:
+        raise PixvizError("could not encode image", path=path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_bytes(buf.tobytes())
+
+
+def render_scene(conf: SynthConfig, root: Path) -> dict:
+    """Render every image of ``conf`` into the (empty) folder ``root`` and write the posed model and split.
+
+    Returns:
+        The metadata written to ``synth.json``.
+    """
+    from pixviz.formats.splits import write_split
+    from pixviz.scene import build_reconstruction, write_scene_model
+    from pixviz.synth.cameras import make_camera, sequences
+    from pixviz.synth.render import Renderer
+    from pixviz.synth.world import World
+
+    root = Path(root)
+    world = World(conf)
+    camera = make_camera(conf)
+    seqs = sequences(conf)
+    renderer = Renderer(world, camera, conf.supersample)
+    items = [(name, pose, seq.split) for seq in seqs for name, pose in zip(seq.image_names(), seq.poses)]
+    per_image = {}
+    with progress.bar(total=len(items), desc="synth: render", unit="img") as pbar:
+        for index, (name, pose, _split) in enumerate(items):
+            params = world.frame_params(index)
+            frame = renderer.render(pose, world.frame_geometry(index, pose), params,
+                                    np.random.default_rng([conf.seed, 4, index]))
+            _write_png(root / "images" / name, frame.rgb)
+            depth_path = (root / "depth" / name).with_suffix(".npy")
+            depth_path.parent.mkdir(parents=True, exist_ok=True)
+            np.save(depth_path, frame.depth, allow_pickle=False)
+            _write_png((root / "semantics" / name).with_suffix(".png"), frame.semantics)
+            per_image[name] = {"gain": round(params.gain, 6), "people": params.n_people, "cars": params.n_cars}
+            pbar.update(1)
+
+    images = [(i, name, 1, pose) for i, (name, pose, _s) in enumerate(items, start=1)]
+    write_scene_model(root, build_reconstruction({1: camera}, images))
+    write_split(root / "train.txt", [n for n, _p, s in items if s == "train"])
+    write_split(root / "test.txt", [n for n, _p, s in items if s == "test"])
+    atomic_write_text(root / "semantics" / "legend.json", json.dumps(legend(), indent=2) + "\n")
+    meta = {
+        "generator": "pixviz synth",
+        "version": __version__,
+        "config": dataclasses.asdict(conf),
+        "units": "metres, z up",
+        "images": per_image,
+    }
+    atomic_write_text(root / META_FILE, json.dumps(meta, indent=1) + "\n")
+    return meta
+
+
+def _check_out(out: Path, overwrite: bool) -> None:
+    if out.is_symlink():
+        raise PixvizError("output is a symbolic link; give the folder itself", path=out)
+    if out.exists() and not out.is_dir():
+        raise PixvizError("output exists and is not a folder", path=out)
+    if out.is_dir() and any(out.iterdir()):
+        if not overwrite:
+            raise PixvizError("output folder exists and is not empty; pass --overwrite to replace it", path=out)
+        here, target = Path.cwd().resolve(), out.resolve()
+        if target == Path(target.anchor) or target == Path.home().resolve() or here.is_relative_to(target):
+            raise PixvizError("refusing to replace this folder (it holds the current folder, or is home or /)",
+                              path=out)
+    parent = out.parent
+    parent.mkdir(parents=True, exist_ok=True)
+    if not is_writable_dir(parent):
+        raise PixvizError("cannot write here (folder is read-only)", path=parent)
+
+
+def _swap_in(tmp: Path, out: Path) -> None:
+    """Move the complete ``tmp`` to ``out``; an existing ``out`` goes only after the new one is in place."""
+    if not out.exists():
+        os.replace(tmp, out)
+        return
+    old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
+    os.replace(out, old)  # a folder may be renamed onto an empty folder
+    try:
+        os.replace(tmp, out)
+    except OSError:
+        os.replace(old, out)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def main(conf: SynthConfig, out: Path, *, overwrite: bool = False) -> Path:
+    """Generate the synthetic scene of ``conf`` into ``out`` (rendered, then mapped unless ``conf.map`` is off).
+
+    Raises:
+        PixvizError: ``out`` exists and is not empty (without ``overwrite``), is not a folder, or is not writable.
+
+    Returns:
+        The scene folder.
+    """
+    out = Path(out).absolute()
+    _check_out(out, overwrite)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.synth-", dir=out.parent))
+    try:
+        render_scene(conf, tmp)
+        if conf.map:
+            from pixviz import mapping
+
+            mconf = mapping.MapConfig(matcher=conf.matcher, num_neighbors=conf.num_neighbors,
+                                      max_num_features=conf.max_num_features)
+            mapping.main(mconf, tmp)
+        _swap_in(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    _logger.info("synthetic scene written to %s", out)
+    return out
