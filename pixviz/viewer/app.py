@@ -115,7 +115,7 @@ class ViewerApp:
         n_train, n_test = len(self.scene.train_names), len(self.names)
         exposed = "" if is_loopback(self.host) else (
             f"\n\n**Exposed on {self.host}:{self.port}**: reachable from other machines.")
-        net = "checkpoint" if self.engine.has_network else "no checkpoint: sift only"
+        net = "network outputs" if self.engine.has_network else "no checkpoint: sift only"
         self.header = gui.add_markdown(
             f"**pixviz** - `{Path(self.scene.root).name}`: {n_train} train, {n_test} queries, "
             f"{self.scene.num_points3D} points ({net}){exposed}")
@@ -162,22 +162,24 @@ class ViewerApp:
             self.fig_query = figures.query_figure()
             self.fig_timings = figures.timings_figure()
             self.fig_cdf = figures.cdf_figure()
-            self.plot_query = gui.add_plotly(self.fig_query, aspect=2.4, config={"displayModeBar": False})
-            self.plot_timings = gui.add_plotly(self.fig_timings, aspect=3.5, config={"displayModeBar": False})
+            # Viser 1.1.1 draws a plotly figure at height = width * aspect.
+            self.plot_query = gui.add_plotly(self.fig_query, aspect=0.5, config={"displayModeBar": False})
+            self.plot_timings = gui.add_plotly(self.fig_timings, aspect=0.32, config={"displayModeBar": False})
             self.split_progress = gui.add_progress_bar(0.0, animated=True)
             self.split_status = gui.add_markdown("test split: waiting")
-            self.plot_cdf = gui.add_plotly(self.fig_cdf, aspect=2.2, config={"displayModeBar": False})
+            self.plot_cdf = gui.add_plotly(self.fig_cdf, aspect=0.6, config={"displayModeBar": False})
             self.legend = gui.add_html(colors.legend_html(self.extent))
         with gui.add_folder("Display", expand_by_default=False):
             self.show_points = gui.add_checkbox("SfM points", True)
             self.show_train = gui.add_checkbox("train cameras", True)
             self.show_tests = gui.add_checkbox("test frustums", True)
-            self.show_kps_3d = gui.add_checkbox("3D keypoints", True)
+            self.show_kps_3d = gui.add_checkbox("3D keypoints (A)", True)
+            self.show_kps_3d_b = gui.add_checkbox("3D keypoints (B)", False)
             self.show_rays = gui.add_checkbox("rays (A)", False)
         self.show_points.on_update(self._guard(lambda _e: self.scene3d.set_layer_visibility(points=self.show_points.value)))
         self.show_train.on_update(self._guard(lambda _e: self.scene3d.set_layer_visibility(train=self.show_train.value)))
         self.show_tests.on_update(self._guard(lambda _e: self.scene3d.set_layer_visibility(tests=self.show_tests.value)))
-        for h in (self.show_kps_3d, self.show_rays):
+        for h in (self.show_kps_3d, self.show_kps_3d_b, self.show_rays):
             h.on_update(self._guard(lambda _e: self.refresh()))
         with gui.add_folder("Rerun and export", expand_by_default=False):
             self.rerun_button = gui.add_button("Send to Rerun", icon=viser.Icon.SEND)
@@ -311,8 +313,8 @@ class ViewerApp:
                     if r is None:
                         self.panels[label] = None
                         continue
-                    title = f"{label}: {settings[label].label} | {r.n_keypoints} kps, {r.n_inliers} inl" + (
-                        "" if r.ok else " | FAILED")
+                    title = f"{label}: {settings[label].label.split(' | ')[0]} | {r.n_keypoints} kps, " + (
+                        f"{r.n_inliers} inl" if r.ok else "FAILED")
                     img = compose(rgb, pred, r, opacity=float(self.opacity.value),
                                   show_keypoints=bool(self.show_kps_2d.value), title=title,
                                   cache=self._panel_cache[label])
@@ -321,7 +323,8 @@ class ViewerApp:
                 if not panels_only:
                     self.scene3d.update_query(name, results, image_small=small_image(rgb) if query_changed else None,
                                               show_rays=bool(self.show_rays.value),
-                                              show_kps=bool(self.show_kps_3d.value))
+                                              show_kps={"A": bool(self.show_kps_3d.value),
+                                                        "B": bool(self.show_kps_3d_b.value)})
                     figures.update_query_figure(self.fig_query, results, title=f"{name}")
                     self.plot_query.figure = self.fig_query
                     figures.update_timings_figure(self.fig_timings, results)

@@ -6,21 +6,23 @@ import numpy as np
 
 GT = (40, 200, 60)          # the selected query's ground truth
 EST_A = (230, 40, 40)       # its estimate, settings A
-EST_B = (255, 150, 0)       # its estimate, settings B (compare mode)
+EST_B = (30, 110, 255)      # its estimate, settings B (compare mode)
 TRAIN = (150, 150, 150)     # train cameras
-FAILED = (150, 60, 200)     # a test query that failed (drawn at its GT pose)
+FAILED = (20, 20, 20)       # a test query that failed (drawn at its GT pose)
+PENDING = (215, 215, 215)   # a test query not localized yet
 INLIER = (0, 190, 255)      # predicted 3D keypoints that PnP kept
 OUTLIER = (255, 0, 200)     # and those it rejected
 INLIER_B = (255, 220, 0)
-OUTLIER_B = (120, 70, 0)
+OUTLIER_B = (140, 80, 0)
 
-# Translation error relative to the scene extent, log scale: 0.1 % (green) .. 10 % (red) of the extent.
+# Translation error relative to the scene extent, log scale: 0.1 % (dark blue) .. 10 % (yellow) of the extent.
 REL_LO, REL_HI = 1e-3, 1e-1
-_STOPS = np.array([[30, 190, 60], [250, 220, 40], [230, 40, 40]], dtype=np.float64)
+# A plasma-like ramp (dark blue -> purple -> orange -> yellow): distinct from the GT green and estimate red.
+_STOPS = np.array([[25, 20, 150], [150, 40, 165], [245, 130, 45], [250, 235, 40]], dtype=np.float64)
 
 
 def error_unit(t_err: float, extent: float) -> float:
-    """Position of ``t_err`` on the colour scale, in [0, 1] (1 for failures and beyond the scale)."""
+    """Position of ``t_err`` on the colour scale, in [0, 1] (1 beyond the scale)."""
     if not np.isfinite(t_err) or extent <= 0:
         return 1.0
     rel = max(t_err / extent, REL_LO)
@@ -28,7 +30,7 @@ def error_unit(t_err: float, extent: float) -> float:
 
 
 def ramp(u: float) -> tuple[int, int, int]:
-    """Green -> yellow -> red at ``u`` in [0, 1]."""
+    """The error ramp at ``u`` in [0, 1] (0: small error)."""
     x = float(np.clip(u, 0, 1)) * (len(_STOPS) - 1)
     i = min(int(x), len(_STOPS) - 2)
     c = _STOPS[i] + (x - i) * (_STOPS[i + 1] - _STOPS[i])

@@ -261,7 +261,11 @@ class SplitRunner:
                         stale = gen != self._gen
                     if stale:
                         break
-                    out[label][name] = self.engine.localize(name, settings)
+                    try:
+                        out[label][name] = self.engine.localize(name, settings)
+                    except Exception as e:  # noqa: BLE001 - Engine.localize does not raise; a wrapper might
+                        _logger.exception("split pass: %s", name)
+                        out[label][name] = failed_result(self.engine.loc, name, settings, str(e) or type(e).__name__)
                     done += 1
                     now = time.perf_counter()
                     if self.on_progress is not None and (now - last_report > 0.2 or done == total):

@@ -12,10 +12,11 @@ from plotly.subplots import make_subplots
 
 from pixviz.localizer import QueryResult
 
-SET_COLORS = {"A": "rgb(230,40,40)", "B": "rgb(255,150,0)"}
+SET_COLORS = {"A": "rgb(230,40,40)", "B": "rgb(30,110,255)"}
 STAGES = ("network", "select", "pnp")
 STAGE_COLORS = {"network": "#6c8ebf", "select": "#82b366", "pnp": "#d6b656"}
-_LAYOUT = dict(margin=dict(l=36, r=8, t=28, b=28), height=230, showlegend=False, font=dict(size=10),
+# Heights are Viser's (width * aspect of the GUI handle), not the layout's.
+_LAYOUT = dict(margin=dict(l=36, r=8, t=28, b=28), showlegend=False, font=dict(size=10),
                paper_bgcolor="white", plot_bgcolor="#f6f6f6", template="none")
 _GRID = dict(showgrid=True, gridcolor="#dddddd", zeroline=False)
 
@@ -31,9 +32,9 @@ def query_figure() -> go.Figure:
         c = SET_COLORS[label]
         fig.add_trace(go.Bar(name=f"{label} t", x=[label], y=[0], marker_color=c, textposition="auto"), 1, 1)
         fig.add_trace(go.Bar(name=f"{label} R", x=[label], y=[0], marker_color=c, textposition="auto"), 1, 2)
-        fig.add_trace(go.Bar(name=f"{label} kps", x=[f"{label} kps"], y=[0], marker_color=c, textposition="auto"), 1, 3)
-        fig.add_trace(go.Bar(name=f"{label} inl", x=[f"{label} inl"], y=[0], marker_color=c, opacity=0.55,
-                             textposition="auto"), 1, 3)
+        fig.add_trace(go.Bar(name=f"{label} kps", x=[label], y=[0], marker_color=c, textposition="auto"), 1, 3)
+        fig.add_trace(go.Bar(name=f"{label} inl", x=[label], y=[0], marker_color=c, opacity=0.5,
+                             marker_pattern_shape="/", textposition="auto"), 1, 3)
         fig.add_trace(go.Bar(name=f"{label} ratio", x=[label], y=[0], marker_color=c, textposition="auto"), 1, 4)
     fig.update_layout(**_LAYOUT, barmode="group", title=dict(text="", font=dict(size=11), x=0.01, y=0.99))
     fig.update_yaxes(rangemode="tozero", **_GRID)
@@ -68,7 +69,7 @@ def timings_figure() -> go.Figure:
     for stage in STAGES:
         fig.add_trace(go.Bar(name=stage, y=["A", "B"], x=[0, 0], orientation="h", marker_color=STAGE_COLORS[stage],
                              text=None, textposition="inside"))
-    fig.update_layout(**{**_LAYOUT, "height": 150, "showlegend": True}, barmode="stack",
+    fig.update_layout(**{**_LAYOUT, "showlegend": True}, barmode="stack",
                       title=dict(text="stage timings (ms)", font=dict(size=11), x=0.01, y=0.97),
                       legend=dict(orientation="h", y=-0.25, x=0))
     fig.update_xaxes(**_GRID)
@@ -98,8 +99,8 @@ def cdf_figure() -> go.Figure:
         for col in (1, 2):
             fig.add_trace(go.Scatter(name=label, x=[], y=[], mode="lines", line=dict(color=SET_COLORS[label],
                                                                                         width=2, shape="hv")), 1, col)
-    fig.update_layout(**{**_LAYOUT, "showlegend": True, "height": 260, "margin": dict(l=36, r=8, t=56, b=28)},
-                      title=dict(text="test split: error CDF", font=dict(size=11), x=0.01, y=0.99),
+    fig.update_layout(**{**_LAYOUT, "showlegend": True, "margin": dict(l=36, r=8, t=56, b=28)},
+                      title=dict(text="test split: error CDF", font=dict(size=11), x=0.01, y=0.98, yanchor="top"),
                       legend=dict(orientation="h", y=-0.2, x=0))
     fig.update_xaxes(type="log", **_GRID)
     fig.update_yaxes(range=[0, 1.02], **_GRID)

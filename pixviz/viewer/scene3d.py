@@ -98,10 +98,10 @@ class Scene3D:
             fov, aspect = frustum_params(cam)
             wxyz, pos = viser_pose(pose)
             h = s.add_camera_frustum(f"/test/q{i:04d}_{_node(name)}", fov, aspect, scale=0.03 * ext, thickness=2.0,
-                                     thickness_units="screen", color=colors.FAILED, wxyz=wxyz, position=pos)
+                                     thickness_units="screen", color=colors.PENDING, wxyz=wxyz, position=pos)
             h.on_click(lambda _ev, n=name: self._clicked(n))
             self.test_frustums[name] = h
-            self.test_colors[name] = colors.FAILED
+            self.test_colors[name] = colors.PENDING
         first = self.test_names[0] if self.test_names else scene.names[0]
         fov, aspect = frustum_params(scene.camera(first))
         self.gt = s.add_camera_frustum("/query/gt", fov, aspect, scale=0.06 * ext, thickness=3.0,
@@ -143,7 +143,7 @@ class Scene3D:
 
     # --- updates ------------------------------------------------------------------------------------------------
     def update_split(self, results: dict[str, QueryResult]) -> None:
-        """Place and colour each test frustum by its estimate (failed ones at their GT pose, in purple)."""
+        """Place and colour each test frustum by its estimate (failed ones at their GT pose, in black)."""
         with self.server.atomic():
             for name, h in self.test_frustums.items():
                 r = results.get(name)
@@ -158,7 +158,7 @@ class Scene3D:
                     self.test_colors[name] = color
 
     def update_query(self, name: str, results: dict[str, QueryResult | None], *, image_small: np.ndarray | None,
-                     show_rays: bool, show_kps: bool) -> None:
+                     show_rays: bool, show_kps: dict[str, bool]) -> None:
         """Show the selected query: GT (with its image when the query changed), estimates, keypoints, rays."""
         scene = self.scene
         gt_pose = scene.pose(name)
@@ -189,7 +189,7 @@ class Scene3D:
             self.error_lines.visible = bool(lines)
             for (label, inl), h in self.kps.items():
                 r = results.get(label)
-                if r is None or not show_kps or not len(r.xyz_N3):
+                if r is None or not show_kps.get(label, False) or not len(r.xyz_N3):
                     h.visible = False
                     continue
                 mask = r.inlier_mask_N if len(r.inlier_mask_N) == len(r.xyz_N3) else np.zeros(len(r.xyz_N3), bool)
