@@ -102,6 +102,29 @@ def render_scene(conf: SynthConfig, root: Path) -> dict:
     return meta
 
 
+def validate(conf: SynthConfig) -> None:
+    """Reject settings that cannot make a scene, with one clear message."""
+    problems = []
+    if conf.width < 16 or conf.height < 16:
+        problems.append(f"image size {conf.width}x{conf.height} is too small (at least 16x16)")
+    if not 10.0 <= conf.hfov_deg <= 120.0:
+        problems.append(f"hfov_deg {conf.hfov_deg} is outside [10, 120]")
+    if not abs(conf.distortion) <= 0.5:
+        problems.append(f"distortion {conf.distortion} is outside [-0.5, 0.5]")
+    if min(conf.n_train_seqs, conf.train_per_seq) < 1 or min(conf.n_test_seqs, conf.test_per_seq) < 0:
+        problems.append("need at least one train sequence with one frame")
+    if conf.map and conf.n_train_seqs * conf.train_per_seq < 2:
+        problems.append("mapping needs at least 2 train images")
+    if not 1 <= conf.supersample <= 8:
+        problems.append(f"supersample {conf.supersample} is outside [1, 8]")
+    if conf.facade_ppm <= 0 or conf.step <= 0 or conf.eye_height <= 0:
+        problems.append("facade_ppm, step and eye_height must be positive")
+    if min(conf.max_people, conf.max_cars) < 0 or conf.exposure < 0 or conf.noise < 0:
+        problems.append("max_people, max_cars, exposure and noise cannot be negative")
+    if problems:
+        raise PixvizError("bad synth settings: " + "; ".join(problems))
+
+
 def _check_out(out: Path, overwrite: bool) -> None:
     if out.is_symlink():
         raise PixvizError("output is a symbolic link; give the folder itself", path=out)
@@ -144,6 +167,7 @@ def main(conf: SynthConfig, out: Path, *, overwrite: bool = False) -> Path:
     Returns:
         The scene folder.
     """
+    validate(conf)
     out = Path(out).absolute()
     _check_out(out, overwrite)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.synth-", dir=out.parent))
