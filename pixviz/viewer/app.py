@@ -79,6 +79,8 @@ class ViewerApp:
         self.order: list[str] = list(self.names)
         self.panels: dict[str, np.ndarray | None] = {"A": None, "B": None}
         self._lock = threading.RLock()
+        self._pending_lock = threading.Lock()
+        self._pending_query = self._pending_full = False
         self._req = 0
         self._rgb: OrderedDict[str, np.ndarray] = OrderedDict()
         self._panel_cache: dict[str, dict] = {"A": {}, "B": {}}
@@ -292,13 +294,19 @@ class ViewerApp:
     def refresh(self, *, query_changed: bool = False, settings_changed: bool = False, panels_only: bool = False
                 ) -> None:
         """Recompute the selected query with the current settings and update what depends on it."""
-        self._req += 1
-        my = self._req
+        with self._pending_lock:
+            self._req += 1
+            my = self._req
+            self._pending_query |= query_changed
+            self._pending_full |= not panels_only
         with self._lock:
             if self._stopped:
                 return
-            if my != self._req and not query_changed:
-                return  # a newer change is queued behind this one: let it do the work
+            with self._pending_lock:
+                if my != self._req:
+                    return  # a newer change is queued behind this one: it does this one's work too
+                query_changed, panels_only = self._pending_query, not self._pending_full
+                self._pending_query = self._pending_full = False
             t0 = time.perf_counter()
             name = self.selected
             settings = self.settings
@@ -444,11 +452,21 @@ class ViewerApp:
         self.stop()
 
     def serve_forever(self) -> None:
-        """Block until Ctrl-C, then stop."""
+        """Block until Ctrl-C (or :meth:`stop` from another thread), then stop cleanly."""
+        import signal
+
         try:
-            while True:
-                time.sleep(1.0)
+            while not self._stopped:
+                time.sleep(0.5)
         except KeyboardInterrupt:
-            pass
+            print("pixviz view: stopping", file=sys.stderr)
         finally:
-            self.stop()
+            # A second Ctrl-C must not cut the shutdown short: threads inside OpenCV/COLMAP calls have to finish
+            # their query, or the interpreter aborts at exit.
+            previous = signal.signal(signal.SIGINT, signal.SIG_IGN) if threading.current_thread() is \
+                threading.main_thread() else None
+            try:
+                self.stop()
+            finally:
+                if previous is not None:
+                    signal.signal(signal.SIGINT, previous)

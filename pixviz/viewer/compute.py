@@ -235,7 +235,9 @@ class SplitRunner:
         with self._cond:
             self._stop = True
             self._cond.notify_all()
-        self._thread.join(timeout=5)
+        # The current query finishes first (a SIFT extraction takes up to a few seconds): a thread killed inside
+        # OpenCV or COLMAP at interpreter exit aborts the process.
+        self._thread.join(timeout=120)
 
     def _run(self) -> None:
         while True:
