@@ -241,6 +241,27 @@ def test_no_checkpoint_and_no_database_is_a_user_error(wall, tmp_path):
     assert run_cli("view", "--help").returncode == 0
 
 
+def test_sift_only_without_checkpoint_on_the_synthetic_scene(tiny_scene, tmp_path):
+    from pixviz.commands.view import open_app
+
+    app = open_app(tiny_scene, None, port=free_port(), export_dir=tmp_path)
+    try:
+        assert app.strategies == ["sift"] and list(app.controls_a.strategy.options) == ["sift"]
+        assert app.wait_split(300) and len(app.split_results["A"]) == len(app.names)
+        r = app.results["A"]
+        assert r.select.select == "sift" and r.pnp.pnp == "opencv"
+        assert "on person" in app.diagnosis.content and "median 3D err vs GT" in app.diagnosis.content
+        app.set_settings(pnp="pycolmap", reproj_threshold=6.0)
+        assert app.results["A"].pnp.pnp == "pycolmap" and app.results["A"].timings["extract"] > 0
+        assert app.opacity.disabled  # no heatmap without a network
+        app.set_settings(select="pixselect")  # not offered here; forced anyway: a failed result, no crash
+        assert app.results["A"].status.startswith("failed: invalid setting") or \
+            app.results["A"].status.startswith("failed: strategy")
+        assert http_ok(app.url)
+    finally:
+        app.stop()
+
+
 # --- a real browser ---------------------------------------------------------------------------------------------
 def _plotly_titles(page) -> list[str]:
     return page.evaluate("""() => Array.from(document.querySelectorAll('.js-plotly-plot'))

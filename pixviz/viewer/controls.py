@@ -9,7 +9,6 @@ from collections.abc import Callable
 import viser
 
 from pixviz.pnp import BACKENDS, PnPConfig
-from pixviz.selection import SelectConfig
 from pixviz.viewer.compute import Settings
 
 STRATEGY_HINTS = {
@@ -88,5 +87,3 @@ def default_settings_b(a: Settings, strategies: list[str]) -> Settings:
     pnp = a.pnp if other != a.select.select else PnPConfig(pnp="pycolmap", reproj_threshold=a.pnp.reproj_threshold)
     return Settings(dataclasses.replace(a.select, select=other), pnp)
 
-
-__all__ = ["SettingsControls", "default_settings_b", "SelectConfig", "PnPConfig"]

@@ -126,14 +126,19 @@ class Scene3D:
         }
         self.rays = s.add_line_segments("/query/rays", np.zeros((1, 2, 3), np.float32), colors.INLIER,
                                         thickness=1.0, thickness_units="screen", visible=False)
-        # Initial view: from beside the first test camera, a bit above, looking at the cloud's centre.
-        target = np.median(xyz, axis=0) if len(xyz) else scene.centers().mean(0)
-        c0 = scene.pose(first).center
-        away = c0 - target
-        if np.linalg.norm(away) < 1e-9:
+        # Initial view: an overview from above and behind the cameras, looking at the middle of cloud and cameras.
+        centers = scene.centers()
+        target = 0.5 * (np.median(xyz, axis=0) + np.median(centers, axis=0)) if len(xyz) else np.median(centers, 0)
+        away = np.median(centers, axis=0) - target
+        away -= away.dot(self.up) * self.up
+        if np.linalg.norm(away) < 1e-3 * ext:  # cameras all around the target: look from behind the first one
             away = -scene.pose(first).R[2]
+            away -= away.dot(self.up) * self.up
+        if np.linalg.norm(away) < 1e-9:
+            away = np.cross(self.up, [1.0, 0.0, 0.0]) if abs(self.up[0]) < 0.9 else np.cross(self.up, [0.0, 1.0, 0.0])
+        away /= np.linalg.norm(away)
         self.server.initial_camera.look_at = tuple(float(x) for x in target)
-        self.server.initial_camera.position = tuple(float(x) for x in target + 1.6 * away + 0.4 * ext * self.up)
+        self.server.initial_camera.position = tuple(float(x) for x in target + 0.6 * ext * away + 0.45 * ext * self.up)
         self.server.initial_camera.up = tuple(float(x) for x in self.up)
         self.target = target
 
