@@ -33,6 +33,8 @@ def slot_label(result) -> str:
         sel = f"low ~{s.low_score} K={s.max_kps}"
     elif s.select == "random":
         sel = f"random K={s.max_kps}"
+    elif s.select == "sift":
+        sel = "SIFT matched to the map"
     else:
         sel = f"pixselect T={s.threshold} nms={s.nms} K={s.max_kps}"
     return f"{sel} / {getattr(p, 'pnp', 'pnp')}"
@@ -80,6 +82,10 @@ class QueryLogger:
         self.log_frame(name, pred, rgb=rgb, gt_pose=first.gt_pose)
         for slot, res in results.items():
             self.log_result(slot, res)
+        failed = [self.labels.get(s, s) for s, r in results.items() if not r.ok]
+        if failed and first.gt_pose is not None:  # the name turns red in 3D
+            self.rec.log("world/query/label", rr.Points3D([first.gt_pose.center], labels=[f"{name}: FAILED ({', '.join(failed)})"],
+                                                          colors=[RED], radii=rr.Radius.ui_points(6.0), show_labels=True))
         self.rec.log("query/info", rr.TextDocument(self._info_markdown(index, results), media_type=rr.MediaType.MARKDOWN))
 
     def log_frame(self, name: str, pred=None, *, rgb=None, gt_pose=None) -> None:

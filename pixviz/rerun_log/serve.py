@@ -209,7 +209,14 @@ class WebViewer:
 
 
 def serve_until_interrupted(paths: list[str | Path], *, grpc_port: int = 0, web_port: int = 0) -> None:
-    """Serve recordings until Ctrl-C (what ``pixviz record --serve`` does)."""
+    """Serve recordings until Ctrl-C or SIGTERM (what ``pixviz record --serve`` does); the server stops with it."""
+    import threading
+
+    def _interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _interrupt)
     with WebViewer(paths, grpc_port=grpc_port, web_port=web_port) as viewer:
         print(f"rerun web viewer: {viewer.url}  (Ctrl-C to stop)", flush=True)
         try:

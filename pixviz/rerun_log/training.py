@@ -13,6 +13,7 @@ from __future__ import annotations
 import atexit
 import logging
 import os
+import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -25,6 +26,7 @@ _logger = logging.getLogger(__name__)
 
 STAGE_COLORS = {"3d": (80, 160, 255), "joint": (255, 140, 40)}
 NOT_LOSSES = ("lr", "it_s", "iteration", "stage")
+ERR_LOG_RANGE = (-3.0, -0.5)  # log10 of the scene-coordinate error as a fraction of the extent
 
 
 @dataclass
@@ -37,7 +39,8 @@ class Probe:
         camera, pose: Its calibration and GT pose (world-to-camera).
         depth: GT depth (synthetic scenes), for a dense scene-coordinate error.
         obs_uv, obs_xyz: Its SfM observations, for a sparse error where there is no depth.
-        err_max: Colour scale of the error image (scene units): 5% of the scene extent.
+        extent: The scene extent: the error image's colours are ``log10(error / extent)`` from
+            :data:`ERR_LOG_RANGE` (0.1% to 30% of the extent), so that early and late iterations both read.
     """
 
     name: str
@@ -47,7 +50,7 @@ class Probe:
     depth: np.ndarray | None = None
     obs_uv: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))
     obs_xyz: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    err_max: float = 1.0
+    extent: float = 1.0
 
     @classmethod
     def from_scene(cls, scene, name: str | None = None) -> Probe:
@@ -62,7 +65,7 @@ class Probe:
         uv, xyz, _ = scene.observations(name)
         return cls(name=name, rgb=scene.load_rgb(name), camera=scene.camera(name), pose=scene.pose(name),
                    depth=scene.depth(name) if scene.has_depth else None, obs_uv=uv, obs_xyz=xyz,
-                   err_max=0.05 * (scene.extent() or 1.0))
+                   extent=scene.extent() or 1.0)
 
     def coord_error(self, pred) -> np.ndarray:
         """Per output cell ``|predicted - GT|`` scene coordinate (NaN where GT is unknown)."""
@@ -130,8 +133,8 @@ class TrainingLogger:
                     static=True)
             gt = "GT depth (dense)" if probe.depth is not None else f"{len(probe.obs_uv)} SfM observations (sparse)"
             rec.log("train/info", rr.TextDocument(
-                f"### training\nprobe image: **{probe.name}**  \nscene-coordinate error against {gt}; colour scale "
-                f"0 (dark) to {probe.err_max:.3g} scene units (bright), black: no GT.  \n"
+                f"### training\nprobe image: **{probe.name}**  \nscene-coordinate error against {gt}; colours on a "
+                f"log scale from 0.1% (dark) to 30% (bright) of the scene extent ({probe.extent:.3g}), black: no GT.  \n"
                 f"heatmap: 0 (dark) to 1 (bright).", media_type=rr.MediaType.MARKDOWN), static=True)
 
     def __call__(self, iteration: int, stage: str, losses: dict, model=None) -> None:
@@ -168,7 +171,9 @@ class TrainingLogger:
         pred = predict(model, self.probe.rgb)  # inference mode, on the model's device; leaves train mode alone
         self.rec.log("train/probe/heatmap", rr.Image(colormap(pred.heatmap_hw)))
         err = self.probe.coord_error(pred)
-        self.rec.log("train/probe/coord_err", rr.Image(colormap(err, vmax=self.probe.err_max,
+        with np.errstate(divide="ignore", invalid="ignore"):
+            log_rel = np.log10(np.maximum(err, 1e-12) / self.probe.extent)
+        self.rec.log("train/probe/coord_err", rr.Image(colormap(log_rel, vmin=ERR_LOG_RANGE[0], vmax=ERR_LOG_RANGE[1],
                                                                  cmap=cv2.COLORMAP_VIRIDIS)))
         finite = err[np.isfinite(err)]
         if len(finite):
@@ -221,5 +226,5 @@ def training_hook(scene, training_set=None, out: str | Path | None = None, *, pr
     logger.path = path
     atexit.register(rec.flush)
     print(f"pixviz train: --rerun: recording to {path}" + (f" and streaming to {url}" if url else ""),
-          flush=True)
+          file=sys.stderr, flush=True)
     return logger
