@@ -65,10 +65,11 @@ def main() -> None:
                     change = [dict(reproj_threshold=float(rng.integers(2, 16)) / 2),
                               dict(iterations=int(rng.integers(1, 20)) * 100)][k % 2]
                 app.set_settings(**change)
-                ms.append(app.last_update_ms)
-            ms = np.array(ms)
+                ms.append((app.last_update_ms, app.last_localize_ms))
+            ms, loc = np.array(ms).T
             print(f"per-settings-change update of the selected query ({len(ms)} changes, no split pass racing): "
-                  f"median {np.median(ms):.1f} ms, p90 {np.percentile(ms, 90):.1f} ms, max {ms.max():.1f} ms")
+                  f"median {np.median(ms):.1f} ms, p90 {np.percentile(ms, 90):.1f} ms, max {ms.max():.1f} ms "
+                  f"(of which selection + PnP: median {np.median(loc):.1f} ms)")
             ms = []
             for _ in range(min(len(app.names), 10)):
                 app.step(+1)

@@ -71,6 +71,7 @@ class ViewerApp:
         self.export_root = Path(export_dir if export_dir is not None else Path.cwd() / "pixviz-export").resolve()
         self.errors: list[str] = []
         self.last_update_ms = float("nan")
+        self.last_localize_ms = float("nan")
         self.update_ms_history: list[float] = []
         self.selected: str = self.names[0]
         self.results: dict[str, QueryResult | None] = {"A": None, "B": None}
@@ -313,6 +314,7 @@ class ViewerApp:
             results = {k: self.engine.localize(name, s) for k, s in settings.items()}
             results.setdefault("B", None)
             self.results = results
+            t_loc = time.perf_counter()
             pred = self.engine.prediction(name)
             rgb = self.rgb(name)
             with self.server.atomic():
@@ -340,9 +342,10 @@ class ViewerApp:
                     self.diagnosis.content = f"**{name}**\n\n" + diagnosis_markdown(results, self.extent)
             ms = (time.perf_counter() - t0) * 1e3
             self.last_update_ms = ms
+            self.last_localize_ms = (t_loc - t0) * 1e3
             self.update_ms_history.append(ms)
             self.status.content = (f"query **{name}** ({self.order.index(name) + 1}/{len(self.order)}) updated in "
-                                   f"{ms:.0f} ms")
+                                   f"{ms:.0f} ms (selection + PnP {self.last_localize_ms:.0f} ms)")
             if settings != self._last_split_request:
                 self._last_split_request = dict(settings)
                 self.split_progress.value = 0.0
