@@ -338,45 +338,85 @@ def _scene_is_drawn(png: bytes) -> tuple[bool, str]:
     return ok, f"distinct colours {distinct}, green px {green}, std {std:.1f}"
 
 
+def _browser_or_skip():
+    if not CHROMIUM.is_file():
+        pytest.skip(f"no chromium at {CHROMIUM}: the browser test needs Debian's chromium package")
+    return pytest.importorskip("playwright.sync_api", reason="playwright (python) is not installed")
+
+
+def _wait_until_drawn(sync_api, url: str, shot: Path, timeout: float = 300) -> tuple[bool, str]:
+    """Open ``url`` in headless chromium, screenshot until the 3D view is drawn; the last frame goes to ``shot``."""
+    with sync_api.sync_playwright() as p:
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=BROWSER_ARGS)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 800})
+            page.goto(url, wait_until="load", timeout=120_000)
+            page.wait_for_selector("canvas", state="visible", timeout=180_000)
+            deadline, ok, why, png = time.monotonic() + timeout, False, "no screenshot", b""
+            while time.monotonic() < deadline:
+                png = page.screenshot()
+                ok, why = _scene_is_drawn(png)
+                if ok:
+                    time.sleep(5)  # images decode asynchronously: let them land, then keep the final frame
+                    png = page.screenshot()
+                    ok, why = _scene_is_drawn(png)
+                    if ok:
+                        break
+                time.sleep(3)
+            shot.write_bytes(png)
+            if os.environ.get("PIXVIZ_KEEP_SCREENSHOT"):
+                shutil.copy(shot, os.environ["PIXVIZ_KEEP_SCREENSHOT"] + f".{shot.stem}.png")
+        finally:
+            browser.close()
+    return ok, why
+
+
+def _assert_group_gone(pgid: int) -> None:
+    deadline = time.monotonic() + 10
+    while _group_alive(pgid) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not _group_alive(pgid), "the rerun server's process group outlived the test"
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(600)
 def test_web_viewer_draws_the_scene_in_chromium(small_scene, tmp_path):
-    if not CHROMIUM.is_file():
-        pytest.skip(f"no chromium at {CHROMIUM}: the browser test needs Debian's chromium package")
-    sync_api = pytest.importorskip("playwright.sync_api", reason="playwright (python) is not installed")
+    """A recording served from 127.0.0.1 (what ``pixviz record --serve`` does) is drawn in a real browser."""
+    sync_api = _browser_or_skip()
     from pixviz.rerun_log.serve import WebViewer
 
     loc = OracleLocalizer(small_scene)
     path = tmp_path / "one.rrd"
     record_run(path, small_scene, loc, small_scene.test_names[:1], SEL, PnPConfig(), layout="inspect",
                max_points=300)
-    shot = tmp_path / "viewer.png"
     with WebViewer([path]) as viewer:
         pgid = os.getpgid(viewer.proc.pid)
-        with sync_api.sync_playwright() as p:
-            browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=BROWSER_ARGS)
-            try:
-                page = browser.new_page(viewport={"width": 1280, "height": 800})
-                page.goto(viewer.url, wait_until="load", timeout=120_000)
-                page.wait_for_selector("canvas", state="visible", timeout=180_000)
-                deadline, ok, why = time.monotonic() + 300, False, "no screenshot"
-                while time.monotonic() < deadline:
-                    png = page.screenshot()
-                    ok, why = _scene_is_drawn(png)
-                    if ok:
-                        time.sleep(5)  # images decode asynchronously: let them land, then keep the final frame
-                        png = page.screenshot()
-                        ok, why = _scene_is_drawn(png)
-                        if ok:
-                            break
-                    time.sleep(3)
-                shot.write_bytes(png)
-                if os.environ.get("PIXVIZ_KEEP_SCREENSHOT"):
-                    shutil.copy(shot, os.environ["PIXVIZ_KEEP_SCREENSHOT"])
-            finally:
-                browser.close()
-    assert ok, f"the 3D view was not drawn: {why} (screenshot {shot})"
-    deadline = time.monotonic() + 10
-    while _group_alive(pgid) and time.monotonic() < deadline:
-        time.sleep(0.2)
-    assert not _group_alive(pgid), "the rerun server's process group outlived the test"
+        ok, why = _wait_until_drawn(sync_api, viewer.url, tmp_path / "file.png")
+    assert ok, f"the 3D view was not drawn: {why} (screenshot {tmp_path / 'file.png'})"
+    _assert_group_gone(pgid)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(600)
+def test_live_stream_is_drawn_in_chromium(small_scene, tmp_path):
+    """Streaming into a live web viewer (what ``pixviz view --rerun`` does) reaches a real browser."""
+    sync_api = _browser_or_skip()
+    from pixviz.rerun_log import APP_ID, QueryLogger, layout, log_scene
+    from pixviz.rerun_log.serve import WebViewer
+
+    loc = OracleLocalizer(small_scene)
+    name = small_scene.test_names[0]
+    with WebViewer() as viewer:
+        pgid = os.getpgid(viewer.proc.pid)
+        rec = rr.RecordingStream(APP_ID)
+        rec.connect_grpc(viewer.grpc_url, default_blueprint=layout("inspect"))
+        info = log_scene(rec, small_scene, max_points=300)
+        QueryLogger(rec, small_scene, frustum=info.frustum, extent=info.extent).log(
+            0, {"A": loc.localize(name, SEL, PnPConfig())}, loc.prediction(name))
+        rec.flush()
+        try:
+            ok, why = _wait_until_drawn(sync_api, viewer.url, tmp_path / "live.png")
+        finally:
+            rec.disconnect()
+    assert ok, f"the 3D view was not drawn: {why} (screenshot {tmp_path / 'live.png'})"
+    _assert_group_gone(pgid)
