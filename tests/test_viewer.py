@@ -316,15 +316,6 @@ def test_browser_end_to_end(app, tmp_path):
                                    arg=app.selected, timeout=30_000)
             after = _plotly_titles(page)
             assert after[0] != before[0] and app.selected in after[0]
-            # "snap view": the browser's camera moves behind the selected query's camera
-            app.snap.value = True
-            client = next(iter(app.server.get_clients().values()))
-            pose = app.scene.pose(app.selected)
-            expected = pose.center - pose.R[2] * 0.12 * app.extent + -pose.R[1] * 0.03 * app.extent
-            deadline = time.monotonic() + 20
-            while np.linalg.norm(client.camera.position - expected) > 0.05 * app.extent and time.monotonic() < deadline:
-                time.sleep(0.2)
-            assert np.linalg.norm(client.camera.position - expected) <= 0.05 * app.extent
             time.sleep(1.5)  # let the software renderer draw the new frustum
             # the 3D canvas is drawn: many colours, not one flat background
             canvas = page.locator("canvas").first
@@ -339,6 +330,15 @@ def test_browser_end_to_end(app, tmp_path):
             if os.environ.get("PIXVIZ_WRITE_SCREENSHOT"):
                 (ROOT / "docs").mkdir(exist_ok=True)
                 _small_png(shot, ROOT / "docs" / "viewer.png")
+            # "snap view": the browser's camera moves behind the selected query's camera
+            app.snap.value = True
+            client = next(iter(app.server.get_clients().values()))
+            pose = app.scene.pose(app.selected)
+            expected = pose.center - pose.R[2] * 0.12 * app.extent + -pose.R[1] * 0.03 * app.extent
+            deadline = time.monotonic() + 20
+            while np.linalg.norm(client.camera.position - expected) > 0.05 * app.extent and time.monotonic() < deadline:
+                time.sleep(0.2)
+            assert np.linalg.norm(client.camera.position - expected) <= 0.05 * app.extent
         finally:
             browser.close()
     assert http_ok(app.url)
