@@ -207,6 +207,7 @@ class Localizer:
         self._cache: dict[str, Prediction] = {}
         self._gt: dict[str, QueryGT] = {}
         self._sift = None
+        self._sift_cache: dict[str, dict] = {}
 
     def prediction(self, name: str) -> Prediction:
         """The network outputs for ``name`` (computed once)."""
@@ -258,9 +259,18 @@ class Localizer:
             self._sift = SiftMatcher(load_sift_map(self.scene))
         return self._sift
 
+    def sift_matches(self, name: str) -> dict:
+        """The query's SIFT 2D-3D matches (computed once per image, like the network outputs)."""
+        if name not in self._sift_cache:
+            gt = self.ground_truth(name)
+            if len(self._sift_cache) >= self.cache_size:
+                self._sift_cache.pop(next(iter(self._sift_cache)))
+            self._sift_cache[name] = self.sift.match(gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name))
+        return self._sift_cache[name]
+
     def _localize_sift(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
         gt = self.ground_truth(name)
-        m = self.sift.match(gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name))
+        m = self.sift_matches(name)
         uv, xyz = m["uv_N2"], m["xyz_N3"]
         camera = self.scene.camera(name)
         if len(uv) < MIN_POINTS:

@@ -75,30 +75,6 @@ def failed_result(loc: Localizer, name: str, settings: Settings, reason: str) ->
                        {"network": 0.0, "select": 0.0, "pnp": 0.0, "total": 0.0}, settings.select, settings.pnp)
 
 
-class _MemoMatcher:
-    """Wraps the localizer's SIFT matcher so that a query's SIFT matches are computed once.
-
-    The localizer passes the same (cached) RGB array of a query on every call, so the array's identity is the key;
-    the array is kept alive with its entry.
-    """
-
-    def __init__(self, inner) -> None:
-        self.inner = inner
-        self.map = inner.map
-        self._memo: dict[int, tuple[np.ndarray, dict]] = {}
-
-    def match(self, rgb_HW3: np.ndarray) -> dict:
-        hit = self._memo.get(id(rgb_HW3))
-        if hit is None or hit[0] is not rgb_HW3:
-            hit = (rgb_HW3, self.inner.match(rgb_HW3))
-            self._memo[id(rgb_HW3)] = hit
-        # The first call's extract/match times stand for the cached ones (what a fresh run costs).
-        return hit[1]
-
-    def __getattr__(self, item):
-        return getattr(self.inner, item)
-
-
 class Engine:
     """Thread-safe localization with memoized results.
 
@@ -113,7 +89,6 @@ class Engine:
         self.cache_size = cache_size
         self.lock = threading.RLock()
         self._results: OrderedDict[tuple, QueryResult] = OrderedDict()
-        self._sift_memo_installed = False
 
     @property
     def has_network(self) -> bool:
@@ -148,9 +123,6 @@ class Engine:
                 res = failed_result(self.loc, name, settings, f"invalid setting: {reason}")
             else:
                 try:
-                    if settings.select.select == "sift" and not self._sift_memo_installed:
-                        self.loc._sift = _MemoMatcher(self.loc.sift)  # see the module's docstring of _MemoMatcher
-                        self._sift_memo_installed = True
                     res = self.loc.localize(name, settings.select, settings.pnp)
                 except Exception as e:  # noqa: BLE001 - user errors (no database) too: a failed result, not a crash
                     _logger.warning("query %s: %s", name, e)
