@@ -43,9 +43,8 @@ BROWSER_ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--disable-backgr
 
 
 @pytest.fixture(autouse=True, scope="module")
-def _no_telemetry():
-    os.environ.setdefault("RERUN_TELEMETRY_ENABLED", "false")
-    from pixviz.rerun_log.serve import disable_analytics
+def _no_analytics():
+    from pixviz.rerun_log.serve import disable_analytics  # `rerun analytics disable`: no phoning home
 
     disable_analytics()
 
@@ -248,7 +247,7 @@ def test_training_logger_curves_and_probe(small_scene, tmp_path):
     assert c.steps("/train/probe/heatmap", "Image:buffer") == [1, 3, 6]  # first call, then every 3
     assert c.steps("/train/probe/coord_err", "Image:buffer") == [1, 3, 6]
     assert c.count("/train/probe/image", "EncodedImage:blob", None) == 1
-    assert model.training is not False  # left as it was
+    assert model.training  # left in train mode
 
 
 def _tiny_checkpoint(scene_root: Path, out: Path) -> Path:

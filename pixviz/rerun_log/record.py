@@ -20,6 +20,9 @@ from pixviz.rerun_log.scene import DEFAULT_MAX_POINTS, log_scene
 
 _logger = logging.getLogger(__name__)
 
+FILE_FLUSH_SECONDS = 10.0
+FILE_FLUSH_BYTES = 4 * 1024 * 1024
+
 
 @dataclass
 class RecordStats:
@@ -57,7 +60,10 @@ class RunRecorder:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.labels = dict(labels or {})
         bp = make_layout(layout, label_a=self.labels.get("A", "run"), label_b=self.labels.get("B", "strategy B"))
-        self.rec = rr.RecordingStream(APP_ID)
+        # Batch rows into larger chunks than the streaming default (200 ms): one chunk per entity and query
+        # costs ~1 KB of metadata each, a third of the file for a long run.
+        self.rec = rr.RecordingStream(APP_ID, batcher_config=rr.ChunkBatcherConfig(
+            flush_tick=FILE_FLUSH_SECONDS, flush_num_bytes=FILE_FLUSH_BYTES))
         self.rec.save(str(self.path), default_blueprint=bp)
         self.rec.send_recording_name(recording_name or f"{Path(scene.root).name} {' vs '.join(self.labels.values())}")
         self.scene = scene

@@ -139,9 +139,8 @@ class WebViewer:
                "--web-viewer-port", str(self.web_port), "--server-memory-limit", self.memory_limit,
                *map(str, self.paths)]
         self._log = tempfile.TemporaryFile()
-        env = {**os.environ, "RERUN_TELEMETRY_ENABLED": "false"}
         self.proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=self._log, stderr=subprocess.STDOUT,
-                                     start_new_session=True, env=env)
+                                     start_new_session=True)
         atexit.register(self.stop)
         deadline = time.monotonic() + self.startup_timeout
         while time.monotonic() < deadline:

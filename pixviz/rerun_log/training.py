@@ -209,12 +209,14 @@ def training_hook(scene, training_set=None, out: str | Path | None = None, *, pr
 
     from pixviz.rerun_log.blueprints import training_layout
 
-    rec = rr.RecordingStream(APP_ID)
+    url = os.environ.get("PIXVIZ_RERUN_URL")
+    # a few iterations a second: batch rows into chunks for seconds (each chunk carries ~1 KB of metadata)
+    rec = rr.RecordingStream(APP_ID, batcher_config=rr.ChunkBatcherConfig(flush_tick=1.0 if url else 10.0,
+                                                                          flush_num_bytes=4 * 1024 * 1024))
     sinks = []
     path = Path(out).with_suffix(".rrd") if out is not None else None
     if path is not None:
         sinks.append(rr.FileSink(str(path)))
-    url = os.environ.get("PIXVIZ_RERUN_URL")
     if url:
         sinks.append(rr.GrpcSink(url))
     if not sinks:
