@@ -419,3 +419,47 @@ def test_live_stream_is_drawn_in_chromium(small_scene, tmp_path):
             rec.disconnect()
     assert ok, f"the 3D view was not drawn: {why} (screenshot {tmp_path / 'live.png'})"
     _assert_group_gone(pgid)
+
+
+# --- the synthetic scene (z up, GT depth) ------------------------------------------------------------------------
+def depth_oracle(scene, name: str, *, stride: int = 16, noise: float = 0.01, seed: int = 0) -> Prediction:
+    """Exact scene coordinates from GT depth (plus noise) at stride-16 cells; sky cells get no heat."""
+    cam, pose, depth = scene.camera(name), scene.pose(name), scene.depth(name)
+    h, w = cam.height // stride, cam.width // stride
+    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+    uv = np.stack([(jj + 0.5) * stride, (ii + 0.5) * stride], -1).astype(np.float64)
+    d = depth[uv[..., 1].astype(int), uv[..., 0].astype(int)].astype(np.float64)
+    ok = np.isfinite(d) & (d > 0)
+    xyz = np.zeros((h, w, 3))
+    xyz[ok] = unproject(cam, pose, uv[ok], d[ok])
+    rng = np.random.default_rng(seed)
+    xyz[ok] += rng.normal(0, noise, (ok.sum(), 3))
+    heat = np.where(ok, rng.random((h, w)), 0.0).astype(np.float32)
+    return Prediction(heat, xyz.astype(np.float32), uv, network_ms=1.0)
+
+
+def test_synthetic_scene_upright_record_and_dense_probe(tiny_scene, tmp_path):
+    from pixviz.rerun_log.scene import scene_up
+    from pixviz.rerun_log.training import Probe
+
+    scene = load_scene(tiny_scene)
+    assert scene.has_depth and np.allclose(scene_up(scene), [0, 0, 1])  # synthetic scenes are z up
+    loc = OracleLocalizer(scene)
+    names = scene.test_names[:2]
+    for k, n in enumerate(names):
+        loc.loc._cache[n] = depth_oracle(scene, n, seed=k)
+    stats = record_run(tmp_path / "synth.rrd", scene, loc, names, SEL, PnPConfig(), layout="overview")
+    assert stats.n_queries == 2 and stats.n_ok["A"] == 2
+    cap = min(scene.num_points3D, 50_000)
+    assert 0.9 * cap <= stats.n_points <= cap  # the central 98% per axis, capped
+    c = read_recording(stats.path)
+    assert np.allclose(np.array(c.at("/world", "Transform3D:mat3x3", None)[0]).reshape(3, 3), np.eye(3))
+    for i, r in enumerate(loc.results):
+        assert r.ok and r.t_err < 0.05 * scene.extent()
+        assert c.count("/world/query/gt/A/keypoints", "Points2D:positions", i) == r.n_keypoints
+        assert sum(c.at("/world/query/A/points", "inlier", i)) == r.n_inliers
+    # the probe's error is dense against GT depth: small for the oracle, NaN (black) in the sky only
+    probe = Probe.from_scene(scene, names[0])
+    err = probe.coord_error(depth_oracle(scene, names[0], noise=0.0))
+    valid = np.isfinite(err)
+    assert valid.mean() > 0.3 and np.nanmedian(err) < 1e-3 * scene.extent()
