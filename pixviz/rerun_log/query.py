@@ -84,9 +84,11 @@ class QueryLogger:
             self.log_result(slot, res)
         failed = [self.labels.get(s, s) for s, r in results.items() if not r.ok]
         if failed and first.gt_pose is not None:  # the name turns red in 3D
-            self.rec.log("world/query/label", rr.Points3D([first.gt_pose.center], labels=[f"{name}: FAILED ({', '.join(failed)})"],
-                                                          colors=[RED], radii=rr.Radius.ui_points(6.0), show_labels=True))
-        self.rec.log("query/info", rr.TextDocument(self._info_markdown(index, results), media_type=rr.MediaType.MARKDOWN))
+            label = f"{name}: FAILED ({', '.join(failed)})"
+            self.rec.log("world/query/label", rr.Points3D([first.gt_pose.center], labels=[label], colors=[RED],
+                                                          radii=rr.Radius.ui_points(6.0), show_labels=True))
+        self.rec.log("query/info", rr.TextDocument(self._info_markdown(index, results),
+                                                   media_type=rr.MediaType.MARKDOWN))
 
     def log_frame(self, name: str, pred=None, *, rgb=None, gt_pose=None) -> None:
         """The query's GT camera with its image, heatmap and overlay, and its name in 3D."""
@@ -102,6 +104,9 @@ class QueryLogger:
             heat = heatmap_at_image_size(pred.heatmap_hw, rgb.shape[1], rgb.shape[0])
             self.rec.log("world/query/gt/heatmap", jpeg(heat, self.jpeg_quality, draw_order=1.0))
             self.rec.log("world/query/gt/overlay", jpeg(overlay(rgb, heat), self.jpeg_quality, draw_order=2.0))
+        else:  # no network output for this query (e.g. SIFT): don't leave the previous query's heatmap up
+            self.rec.log("world/query/gt/heatmap", rr.Clear(recursive=False))
+            self.rec.log("world/query/gt/overlay", rr.Clear(recursive=False))
         self.rec.log("world/query/label", rr.Points3D([pose.center], labels=[name], colors=[GREEN],
                                                       radii=rr.Radius.ui_points(4.0), show_labels=True))
 
@@ -128,7 +133,8 @@ class QueryLogger:
         cam = self.scene.camera(res.name)
         if res.ok and res.pose is not None and res.pose.is_finite():
             rec.log(f"world/query/{slot}/est", camera_transform(res.pose))
-            rec.log(f"world/query/{slot}/est", pinhole(cam, color=SLOT_COLORS.get(slot, RED), plane_distance=self.frustum))
+            rec.log(f"world/query/{slot}/est",
+                    pinhole(cam, color=SLOT_COLORS.get(slot, RED), plane_distance=self.frustum))
             if res.gt_pose is not None:
                 rec.log(f"world/query/{slot}/error",
                         rr.LineStrips3D([[res.gt_pose.center, res.pose.center]], colors=[YELLOW],
@@ -137,11 +143,12 @@ class QueryLogger:
                 rec.log(f"world/query/{slot}/error", rr.Clear(recursive=False))
             rec.log(f"world/query/gt/{slot}/status", rr.Clear(recursive=False))
         else:
+            reason = res.status.removeprefix("failed: ")
             rec.log(f"world/query/{slot}/est", rr.Clear(recursive=True))
             rec.log(f"world/query/{slot}/error", rr.Clear(recursive=False))
             rec.log(f"world/query/gt/{slot}/status",
                     rr.Boxes2D(mins=[[2, 2]], sizes=[[cam.width - 4, cam.height - 4]], colors=[RED],
-                               labels=[f"{self.labels.get(slot, slot)}: FAILED ({res.status.removeprefix('failed: ')})"],
+                               labels=[f"{self.labels.get(slot, slot)}: FAILED ({reason})"],
                                show_labels=True,
                                radii=rr.Radius.ui_points(3.0), draw_order=20.0))
 
@@ -181,8 +188,8 @@ class QueryLogger:
                                          marker_sizes=[6.0]), static=True)
         shade = {"keypoints": color, "inliers": tuple(int(0.55 * c) for c in color)}
         for key, title in COUNT_SERIES.items():
-            self.rec.log(f"metrics/count/{slot}/{key}", rr.SeriesLines(colors=[shade[key]], names=[f"{title} [{label}]"]),
-                         static=True)
+            self.rec.log(f"metrics/count/{slot}/{key}",
+                         rr.SeriesLines(colors=[shade[key]], names=[f"{title} [{label}]"]), static=True)
         self.rec.log(f"metrics/inlier_ratio/{slot}", rr.SeriesLines(colors=[color], names=[f"inlier ratio [{label}]"]),
                      static=True)
         for k in TIMING_SERIES:
@@ -193,7 +200,8 @@ class QueryLogger:
         lines = [f"### {first.name}", f"query #{index}", ""]
         for slot, r in results.items():
             head = "ok" if r.ok else f"**FAILED** ({r.status})"
-            rel = f" ({100 * r.t_err / self.extent:.2f}% of extent)" if r.ok and np.isfinite(r.t_err) and self.extent else ""
+            finite = r.ok and np.isfinite(r.t_err) and self.extent
+            rel = f" ({100 * r.t_err / self.extent:.2f}% of extent)" if finite else ""
             lines += [f"**{slot}: {self.labels.get(slot, slot)}**: {head}  ",
                       f"{slot_label(r)}  ",
                       f"t error {fmt(r.t_err)}{rel}, R error {fmt(r.r_err_deg)} deg  ",
@@ -234,7 +242,8 @@ class QueryLogger:
             if failed:
                 self.rec.log(f"world/summary/{slot}/failed",
                              rr.Points3D([r.gt_pose.center for r in failed], colors=[RED],
-                                         radii=rr.Radius.ui_points(6.0), labels=[f"{r.name}: {r.status}" for r in failed],
+                                         radii=rr.Radius.ui_points(6.0),
+                                         labels=[f"{r.name}: {r.status}" for r in failed],
                                          show_labels=True), static=True)
 
 

@@ -104,14 +104,16 @@ class RunRecorder:
         if res:
             lines = [f"### {Path(self.scene.root).name}: {self.stats.n_queries} queries", ""]
             if set(res) == {"A", "B"}:
-                lines.append(compare_summary(res["A"], res["B"], (self.labels.get("A", "A"), self.labels.get("B", "B"))))
+                labels = (self.labels.get("A", "A"), self.labels.get("B", "B"))
+                lines.append(compare_summary(res["A"], res["B"], labels))
             else:
                 for slot, rs in res.items():
                     t = [r.t_err if r.ok else np.inf for r in rs]
                     lines.append(f"**{self.labels.get(slot, slot)}**: {sum(r.ok for r in rs)}/{len(rs)} localized, "
                                  f"median t error {np.median(t):.4g}, median R error "
                                  f"{np.median([r.r_err_deg if r.ok else np.inf for r in rs]):.3g} deg  ")
-            self.rec.log("run/summary", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN), static=True)
+            self.rec.log("run/summary", rr.TextDocument("\n".join(lines), media_type=rr.MediaType.MARKDOWN),
+                         static=True)
         self.rec.flush()
         self.rec.disconnect()
         self.stats.bytes = self.path.stat().st_size if self.path.exists() else 0

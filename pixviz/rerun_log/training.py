@@ -134,7 +134,8 @@ class TrainingLogger:
             gt = "GT depth (dense)" if probe.depth is not None else f"{len(probe.obs_uv)} SfM observations (sparse)"
             rec.log("train/info", rr.TextDocument(
                 f"### training\nprobe image: **{probe.name}**  \nscene-coordinate error against {gt}; colours on a "
-                f"log scale from 0.1% (dark) to 30% (bright) of the scene extent ({probe.extent:.3g}), black: no GT.  \n"
+                f"log scale from 0.1% (dark) to 30% (bright) of the scene extent ({probe.extent:.3g}), "
+                f"black: no GT.  \n"
                 f"heatmap: 0 (dark) to 1 (bright).", media_type=rr.MediaType.MARKDOWN), static=True)
 
     def __call__(self, iteration: int, stage: str, losses: dict, model=None) -> None:
