@@ -3,6 +3,9 @@
 Renders a procedural outdoor landmark (buildings around a square, sky, trees, pedestrians and cars) with GT poses,
 depth and semantic class maps, then maps it with pycolmap (as ``pixviz map`` does). OUT must be empty or absent;
 ``--overwrite`` replaces it, and only once the new scene is completely written.
+
+The options below --overwrite change single settings of the chosen preset (the defaults shown are the default
+preset's).
 """
 
 from __future__ import annotations

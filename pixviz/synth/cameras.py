@@ -72,19 +72,27 @@ def _smooth_noise(rng: np.random.Generator, n: int, sigma: float, corr: float = 
     return out
 
 
-def walk(rng: np.random.Generator, n: int, step: float, eye_height: float) -> list[Pose]:
-    """One walking sequence of ``n`` poses."""
-    for _ in range(1000):
-        p = rng.uniform([WALK_BOX[0], WALK_BOX[2]], [WALK_BOX[1], WALK_BOX[3]])
-        if _free(p, 1.5):
-            break
+def _start(rng: np.random.Generator, yaw: float, near: np.ndarray | None = None) -> np.ndarray:
+    """A free spot from which the view ``yaw`` meets a building 12-40 m away (near ``near`` when given)."""
+    for _ in range(2000):
+        if near is None:
+            p = rng.uniform([WALK_BOX[0], WALK_BOX[2]], [WALK_BOX[1], WALK_BOX[3]])
+        else:
+            a, r = rng.uniform(0, 2 * np.pi), rng.uniform(1.5, 4.0)
+            p = near + r * np.array([np.cos(a), np.sin(a)])
+        if _free(p, 1.5) and 12.0 <= _facade_distance(p, yaw) <= 40.0:
+            return p
+    return p if _free(p, 1.0) else np.zeros(2)
+
+
+def walk(rng: np.random.Generator, n: int, step: float, eye_height: float, start: np.ndarray,
+         yaw_centre: float) -> list[Pose]:
+    """One walking sequence of ``n`` poses from ``start``; the view sweeps steadily through ``yaw_centre``."""
+    p = np.asarray(start, np.float64)
     heading = rng.uniform(0, 2 * np.pi)
-    # The view: starts towards a building 10-40 m away, then sweeps at a steady rate with some wobble.
-    cands = rng.uniform(0, 2 * np.pi, 24)
-    good = [a for a in cands if 10.0 <= _facade_distance(p, a) <= 40.0]
-    yaw = good[0] if good else cands[0]
     rate = rng.choice([-1, 1]) * rng.uniform(0.015, 0.05) * step
-    yaw_noise = _smooth_noise(rng, n, 0.12)
+    yaw = yaw_centre - rate * (n - 1) / 2
+    yaw_noise = _smooth_noise(rng, n, 0.1)
     pitch_noise = _smooth_noise(rng, n, np.radians(1.5))
     roll = _smooth_noise(rng, n, np.radians(1.5))
     target_h = rng.uniform(2.5, 5.0)
@@ -101,6 +109,9 @@ def walk(rng: np.random.Generator, n: int, step: float, eye_height: float) -> li
                     p = q
                     break
             yaw += rate
+            if _facade_distance(p, yaw) > 45.0:  # the view swept into a gap between buildings: sweep back
+                rate = -rate
+                yaw += 2 * rate
         y = yaw + yaw_noise[k]
         dist = _facade_distance(p, y)
         pitch = np.clip(np.arctan2(target_h - height, dist), np.radians(-2), np.radians(12)) + pitch_noise[k]
@@ -113,14 +124,30 @@ def walk(rng: np.random.Generator, n: int, step: float, eye_height: float) -> li
     return poses
 
 
+def _yaw(pose: Pose) -> float:
+    return float(np.arctan2(pose.R[2, 1], pose.R[2, 0]))
+
+
 def sequences(conf: SynthConfig) -> list[Sequence]:
-    """Train sequences ``seq1..seqK``, then test sequences ``seqK+1..``; separate walks."""
+    """Train sequences ``seq1..seqK``, then test sequences ``seqK+1..``.
+
+    The train walks look all around the square (sequence k centred near the view direction 2 pi k / K, the
+    whole pattern turned a little per seed); test walk j starts a few metres from the middle of train walk
+    j mod K, looking about the same way, and then goes its own way: the test views are covered by train views
+    without repeating them.
+    """
     out = []
-    k = 1
-    for split, n_seqs, per_seq in (("train", conf.n_train_seqs, conf.train_per_seq),
-                                   ("test", conf.n_test_seqs, conf.test_per_seq)):
-        for _ in range(n_seqs):
-            rng = np.random.default_rng([conf.seed, 3, k])
-            out.append(Sequence(f"seq{k}", split, walk(rng, per_seq, conf.step, conf.eye_height)))
-            k += 1
+    K = conf.n_train_seqs
+    phase = np.random.default_rng([conf.seed, 3, 0]).uniform(-0.3, 0.3)
+    for k in range(K):
+        rng = np.random.default_rng([conf.seed, 3, k + 1])
+        yaw = phase + 2 * np.pi * (k + rng.uniform(-0.2, 0.2)) / K
+        poses = walk(rng, conf.train_per_seq, conf.step, conf.eye_height, _start(rng, yaw), yaw)
+        out.append(Sequence(f"seq{k + 1}", "train", poses))
+    for j in range(conf.n_test_seqs):
+        rng = np.random.default_rng([conf.seed, 3, K + j + 1])
+        ref = out[j % K].poses[len(out[j % K].poses) // 2]
+        yaw = _yaw(ref) + rng.uniform(-0.25, 0.25)
+        poses = walk(rng, conf.test_per_seq, conf.step, conf.eye_height, _start(rng, yaw, ref.center[:2]), yaw)
+        out.append(Sequence(f"seq{K + j + 1}", "test", poses))
     return out

@@ -151,7 +151,7 @@ class Renderer:
 
         img = colour.reshape(H, W, 3) * np.float32(params.gain)
         if self.world.conf.noise > 0:
-            img = img + rng.normal(0.0, self.world.conf.noise, img.shape).astype(np.float32)
+            img += rng.standard_normal(img.shape, dtype=np.float32) * np.float32(self.world.conf.noise)
         rgb = np.clip(np.round(img), 0, 255).astype(np.uint8)
         return Frame(rgb, depth, sem)
 
