@@ -28,14 +28,20 @@ def default_sets(scene) -> list[str]:
 
 def main(conf: LocalizeConfig, scene_dir: Path, ckpt: Path, *, sets: list[str] | None = None,
          out: Path | None = None) -> dict[str, Any]:
-    """Localize the test split once per strategy in ``sets``.
+    """Localize the test split once per strategy in ``sets`` (default: all, ``sift`` when the scene is mapped).
 
     Returns:
-        ``{"scene": ..., "strategies": {name: eval summary}}``; with ``out``, each strategy's results folder
-        is written to ``OUT/<name>/``.
+        ``{"scene": ..., "strategies": {name: eval summary}, "memory": ...}``; with ``out``, each strategy's
+        results folder is written to ``OUT/<name>/``.
     """
     scene = load_scene(scene_dir)
-    loc = open_localizer(scene, ckpt, device=conf.device)
+    return run_compare(open_localizer(scene, ckpt, device=conf.device), conf, ckpt, sets=sets, out=out)
+
+
+def run_compare(loc, conf: LocalizeConfig, ckpt: Path, *, sets: list[str] | None = None,
+                out: Path | None = None) -> dict[str, Any]:
+    """:func:`main` on an open :class:`~pixviz.localizer.Localizer` (its cached network outputs are reused)."""
+    scene = loc.scene
     sets = sets or default_sets(scene)
     table: dict[str, Any] = {}
     for name in sets:
@@ -46,8 +52,7 @@ def main(conf: LocalizeConfig, scene_dir: Path, ckpt: Path, *, sets: list[str] |
             write_results(Path(out) / name, rows)
         table[name] = summarize(rows)
         table[name]["median_pnp_ms"] = float(np.median([r.timings["pnp"] for r in results]))
-    ckpt_mb = Path(ckpt).stat().st_size / 1e6
-    memory = {"checkpoint_mb": ckpt_mb}
+    memory = {"checkpoint_mb": Path(ckpt).stat().st_size / 1e6}
     if "sift" in sets:
         memory["sift_descriptors_mb"] = loc.sift.map.nbytes_uint8 / 1e6
         memory["n_descriptors"] = int(len(loc.sift.map.point_ids_M))

@@ -1,0 +1,54 @@
+"""``pixviz demo``: the embedded default end to end: synth, map, train or load, localize, record, view."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="the embedded default end to end", description=__doc__)
+    p.add_argument("--preset", choices=["default", "tiny"], default="default",
+                   help="synthetic scene preset (default: default; tiny is for a quick look)")
+    p.add_argument("--no-serve", action="store_true", help="do everything but start the viewer")
+    p.add_argument("--retrain", action="store_true", help="train a new checkpoint even if one exists")
+    p.add_argument("--host", default="127.0.0.1", help="viewer address (default: 127.0.0.1, this machine only)")
+    p.add_argument("--port", type=int, default=8080)
+    p.add_argument("--device", default="auto")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from pixviz import compare, defaults, evaluate
+    from pixviz.localize import LocalizeConfig, localize_all, open_localizer, result_rows
+    from pixviz.results import write_results
+    from pixviz.scene import load_scene
+
+    scene_dir = defaults.ensure_scene(args.preset)
+    ckpt = defaults.ensure_checkpoint(scene_dir, args.preset, retrain=args.retrain)
+    runs = defaults.home() / "runs" / f"demo-{args.preset}"
+    conf = LocalizeConfig(device=args.device)
+    scene = load_scene(scene_dir)
+    loc = open_localizer(scene, ckpt, device=conf.device)  # one localizer: the network runs once per image
+    results = localize_all(loc, scene.test_names, conf.select, conf.pnp)
+    write_results(runs / "results", result_rows(results, scene))
+    print(evaluate.format_summary(evaluate.main(runs / "results")))
+    print(compare.format_table(compare.run_compare(loc, conf, ckpt, out=runs / "compare")))
+    rrd = _record(scene, loc, ckpt, runs / "run.rrd", conf)
+    print(f"demo: scene {scene_dir}\ndemo: checkpoint {ckpt}\ndemo: results {runs / 'results'}")
+    print(f"demo: Rerun recording {rrd} (open it with: .venv/bin/rerun {rrd})")
+    if args.no_serve:
+        return 0
+    from pixviz.commands.view import serve
+
+    return serve(scene_dir, ckpt, host=args.host, port=args.port, device=args.device, rrd=rrd)
+
+
+def _record(scene, loc, ckpt: Path, out: Path, conf) -> Path:
+    from pixviz.checkpoint import read_checkpoint
+    from pixviz.rerun_log.record import record_run
+
+    record_run(out, scene, loc, scene.test_names, conf.select, conf.pnp, compare_with="dense",
+               layout="inspect", history=read_checkpoint(ckpt).get("history", []),
+               run_info=f"### pixviz demo\nscene **{scene.root}**, checkpoint **{ckpt}**")
+    return out
