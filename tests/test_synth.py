@@ -212,6 +212,15 @@ def test_cli_refuses_a_non_empty_out(tmp_path):
     proc = run_cli("synth", f, "--preset", "tiny")
     assert proc.returncode == 2 and "not a folder" in proc.stderr and f.read_text() == "x"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "mine"]
+    ro = tmp_path / "read_only"
+    ro.mkdir()
+    ro.chmod(0o555)
+    try:
+        proc = run_cli("synth", ro / "new" / "scene", "--preset", "tiny")
+        assert proc.returncode == 2 and "read-only" in proc.stderr
+        assert list(ro.iterdir()) == []
+    finally:
+        ro.chmod(0o755)
 
 
 def test_cli_overwrite_replaces_only_when_complete(tmp_path):

@@ -137,16 +137,23 @@ def _check_out(out: Path, overwrite: bool) -> None:
         if target == Path(target.anchor) or target == Path.home().resolve() or here.is_relative_to(target):
             raise PixvizError("refusing to replace this folder (it holds the current folder, or is home or /)",
                               path=out)
-    parent = out.parent
-    parent.mkdir(parents=True, exist_ok=True)
-    if not is_writable_dir(parent):
-        raise PixvizError("cannot write here (folder is read-only)", path=parent)
+    # Check the nearest existing folder before creating anything (read-only data folders stay untouched).
+    existing = out.parent
+    while not existing.exists():
+        existing = existing.parent
+    if not is_writable_dir(existing):
+        raise PixvizError("cannot write here (folder is read-only)", path=existing)
+    out.parent.mkdir(parents=True, exist_ok=True)
 
 
 def _swap_in(tmp: Path, out: Path) -> None:
     """Move the complete ``tmp`` to ``out``; an existing ``out`` goes only after the new one is in place."""
     if not out.exists():
-        os.replace(tmp, out)
+        try:
+            os.replace(tmp, out)
+        except OSError as e:  # another run filled OUT meanwhile
+            raise PixvizError(f"output folder was filled by someone else while generating ({e.strerror})",
+                              path=out) from None
         return
     old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
     os.replace(out, old)  # a folder may be renamed onto an empty folder
