@@ -34,7 +34,8 @@ class Texture:
         self.levels = [img]
         while min(self.levels[-1].shape[:2]) > 1:
             h, w = self.levels[-1].shape[:2]
-            self.levels.append(cv2.resize(self.levels[-1], (max(1, w // 2), max(1, h // 2)), interpolation=cv2.INTER_AREA))
+            half = (max(1, w // 2), max(1, h // 2))
+            self.levels.append(cv2.resize(self.levels[-1], half, interpolation=cv2.INTER_AREA))
 
     @property
     def height(self) -> int:
@@ -263,7 +264,7 @@ def stains(rng: np.random.Generator, img: np.ndarray, strength: float) -> np.nda
 # --- whole facades --------------------------------------------------------------------------------------------------
 @dataclass
 class FacadeSpec:
-    """One textured wall: size in metres, a style, and whether it is the repetitive kind."""
+    """One textured wall: size in metres, a style ("office" is the repetitive one) and its number of floors."""
 
     width: float
     height: float
@@ -380,7 +381,8 @@ def _ground_bay(rng, img, style, x0, bw, y_top, fh, ppm, *, is_door):
         disp = window(rng, bw - P(0.6), win_h, frame_col=_colour(rng, (60, 60, 60), 50))
         for _ in range(int(rng.integers(4, 12))):
             cx, cy = int(rng.integers(0, disp.shape[1])), int(rng.integers(disp.shape[0] // 2, disp.shape[0]))
-            cv2.rectangle(disp, (cx, cy), (cx + P(0.25), cy + P(0.3)), tuple(float(c) for c in _colour(rng, (128, 128, 128), 127)), -1)
+            goods = tuple(float(c) for c in _colour(rng, (128, 128, 128), 127))
+            cv2.rectangle(disp, (cx, cy), (cx + P(0.25), cy + P(0.3)), goods, -1)
         _paste(img, disp, x0 + P(0.3), y_top + sign_h + P(0.5))
     else:
         ww, wh = P(rng.uniform(1.1, 1.6)), int(fh * 0.55)

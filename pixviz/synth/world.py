@@ -8,9 +8,10 @@ Four buildings around a paved square (x east, y north, the square's centre at th
 - west, shops in brick: signs with names, display windows, posters;
 - south, town houses in plaster: varied windows, flower boxes, posters.
 
-Two raised lawns with trees, a large grass field all around. Per image (:meth:`World.frame_geometry`) the tree
-crowns sway and get a fresh foliage offset, and pedestrians and cars are placed at random in front of the camera:
-they are in the images and depth maps, never in the map.
+Two raised lawns with trees, a large grass field all around, and the sky: a dome at infinity, shaded per ray by
+the renderer (a gradient and a cloud layer that moves and thins per image; depth inf). Per image
+(:meth:`World.frame_geometry`) the tree crowns sway and get a fresh foliage offset, and pedestrians and cars are
+placed at random in front of the camera: they are in the images and depth maps, never in the map.
 """
 
 from __future__ import annotations
