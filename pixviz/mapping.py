@@ -47,6 +47,8 @@ class MapConfig:
     min_track_length: int = 2
     min_tri_angle: float = 1.5
     num_threads: int = -1
+    # Seed of the two-view geometric verification (RANSAC): the same images give the same map.
+    seed: int = 0
 
 
 PRESETS: dict[str, MapConfig] = {"default": MapConfig()}
@@ -137,6 +139,8 @@ def build_map(scene: Scene, conf: MapConfig, work_dir: Path) -> tuple[pycolmap.R
     pairs = _pairs(scene, names, conf)
     mo = pycolmap.FeatureMatchingOptions()
     mo.num_threads = _threads(conf)
+    verify = pycolmap.TwoViewGeometryOptions()
+    verify.ransac.random_seed = conf.seed
     pairs_file = work_dir / "pairs.txt"
     chunk = 200
     with progress.bar(total=len(pairs), desc=f"map: match ({conf.matcher})", unit="pair") as pbar:
@@ -144,12 +148,14 @@ def build_map(scene: Scene, conf: MapConfig, work_dir: Path) -> tuple[pycolmap.R
             pairs_file.write_text("".join(f"{a} {b}\n" for a, b in pairs[i : i + chunk]))
             po = pycolmap.ImportedPairingOptions()
             po.match_list_path = str(pairs_file)
-            pycolmap.match_image_pairs(db_path, matching_options=mo, pairing_options=po, device=pycolmap.Device.cpu)
+            pycolmap.match_image_pairs(db_path, matching_options=mo, pairing_options=po, verification_options=verify,
+                                       device=pycolmap.Device.cpu)
             pbar.update(len(pairs[i : i + chunk]))
 
     opts = pycolmap.IncrementalPipelineOptions()
     opts.triangulation.min_angle = conf.min_tri_angle
     opts.num_threads = _threads(conf)
+    opts.random_seed = conf.seed
     tri_dir = work_dir / "triangulated"
     tri_dir.mkdir(exist_ok=True)
     with progress.bar(total=1, desc="map: triangulate", unit="step") as pbar:

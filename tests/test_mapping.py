@@ -80,3 +80,11 @@ def test_pair_selection_strategies():
     for a, b in near:
         i, j = idx[a], idx[b]
         assert j in np.argsort(d[i])[:4] or i in np.argsort(d[j])[:4]
+
+
+def test_map_is_deterministic(mapped_temple8, tmp_path):
+    src, out, _ = mapped_temple8
+    run_cli("map", src, "--out", tmp_path / "again", check=True)
+    a, b = load_scene(out), load_scene(tmp_path / "again")
+    assert a.num_points3D == b.num_points3D
+    np.testing.assert_array_equal(a.points["xyz"], b.points["xyz"])
