@@ -2,9 +2,12 @@
 
 Two sources of ground truth, per image:
 
-- ``depth``: the scene has a GT depth map for the image (synthetic scenes, ``depth/NAME.npy``). Every output
-  cell whose centre pixel has a valid depth is compared with the back-projection of that pixel
-  (:func:`pixviz.geometry.unproject`). Works for test images, which have no SfM observations.
+- ``depth``: the scene has a GT depth map for the image (synthetic scenes, ``depth/NAME.npy``); the GT of a pixel
+  is its back-projection (:func:`pixviz.geometry.unproject`). Works for test images, which have no SfM
+  observations. ``where="sfm"`` (default) evaluates at the SfM pixels of the image: the projections of the
+  map's 3D points that the image sees (projected depth within 3% of the GT depth there), with the prediction
+  read bilinearly as in training -- the pixels the network is taught on; ``where="all"`` evaluates every output
+  cell whose centre has a valid depth (sky has none), including regions SfM never covers (ground, trees).
 - ``sfm``: the image's SfM observations; the predicted coordinates are read bilinearly at the observed pixels
   (as in training) and compared with the triangulated points. Only train images have observations.
 
@@ -48,10 +51,45 @@ class CoordErrors:
         return float((self.errors < threshold).mean()) if len(self.errors) else float("nan")
 
 
-def _depth_errors(model: PixSelectNet, scene: Scene, name: str, device) -> np.ndarray:
-    depth = scene.depth(name)
-    pred = predict(model, scene.load_rgb(name), device=device)
+def _read_coords(model: PixSelectNet, rgb: np.ndarray, uv_N2: np.ndarray, device) -> np.ndarray:
+    """The predicted coordinates at original-image pixels (bilinear, as in training), float64."""
+    prep = prepare_image(rgb, model.conf)
+    dev = next(model.parameters()).device if device is None else torch.device(device)
+    with torch.inference_mode():
+        _, coords = model(prep.tensor().unsqueeze(0).to(dev), with_heatmap=False)
+        uv_in = torch.from_numpy((uv_N2 * np.asarray(prep.scale_xy)).astype(np.float32))[None].to(dev)
+        return sample_at(coords, uv_in, model.conf.output_stride)[0].double().cpu().numpy()
+
+
+def _visible_points(scene: Scene, name: str, depth: np.ndarray, tolerance: float = 0.03) -> np.ndarray:
+    """Pixels (N, 2) of the map's 3D points that image ``name`` sees, by its GT depth."""
+    from pixviz.geometry import project
+
+    if scene.num_points3D == 0:
+        return np.zeros((0, 2))
     H, W = depth.shape
+    uv, z = project(scene.camera(name), scene.pose(name), scene.points["xyz"])
+    ok = (z > 0) & np.isfinite(uv).all(1)
+    ok &= (uv[:, 0] >= 0) & (uv[:, 0] < W) & (uv[:, 1] >= 0) & (uv[:, 1] < H)
+    uv, z = uv[ok], z[ok]
+    d = depth[uv[:, 1].astype(int), uv[:, 0].astype(int)].astype(np.float64)
+    vis = np.isfinite(d) & (d > 0) & (np.abs(z - d) < tolerance * d)
+    return uv[vis]
+
+
+def _depth_errors(model: PixSelectNet, scene: Scene, name: str, device, where: str) -> np.ndarray:
+    depth = scene.depth(name)
+    rgb = scene.load_rgb(name)
+    H, W = depth.shape
+    if where == "sfm":
+        uv = _visible_points(scene, name, depth)
+        if not len(uv):
+            return np.zeros(0)
+        # GT: the back-projection of the exact pixel position with the depth of the pixel containing it.
+        d = depth[uv[:, 1].astype(int), uv[:, 0].astype(int)].astype(np.float64)
+        gt = unproject(scene.camera(name), scene.pose(name), uv, d)
+        return np.linalg.norm(_read_coords(model, rgb, uv, device) - gt, axis=1)
+    pred = predict(model, rgb, device=device)
     uv = pred.uv_hw2.reshape(-1, 2)
     col = np.clip(np.floor(uv[:, 0]).astype(int), 0, W - 1)
     row = np.clip(np.floor(uv[:, 1]).astype(int), 0, H - 1)
@@ -69,17 +107,11 @@ def _sfm_errors(model: PixSelectNet, scene: Scene, name: str, device) -> np.ndar
     uv, xyz, _ = scene.observations(name)
     if len(uv) == 0:
         return np.zeros(0)
-    prep = prepare_image(scene.load_rgb(name), model.conf)
-    dev = next(model.parameters()).device if device is None else torch.device(device)
-    with torch.inference_mode():
-        _, coords = model(prep.tensor().unsqueeze(0).to(dev), with_heatmap=False)
-        uv_in = torch.from_numpy((uv * np.asarray(prep.scale_xy)).astype(np.float32))[None].to(dev)
-        pred = sample_at(coords, uv_in, model.conf.output_stride)[0].double().cpu().numpy()
-    return np.linalg.norm(pred - xyz, axis=1)
+    return np.linalg.norm(_read_coords(model, scene.load_rgb(name), uv, device) - xyz, axis=1)
 
 
 def coord_errors(model: PixSelectNet, scene: Scene, names: list[str] | None = None, *,
-                 source: Source = "auto", device=None) -> CoordErrors:
+                 source: Source = "auto", where: Literal["sfm", "all"] = "sfm", device=None) -> CoordErrors:
     """Per-point scene-coordinate errors over ``names`` (default: the test split)."""
     names = scene.test_names if names is None else names
     was_training = model.training
@@ -89,7 +121,8 @@ def coord_errors(model: PixSelectNet, scene: Scene, names: list[str] | None = No
         for name in names:
             use_depth = source == "depth" or (source == "auto" and scene.has_depth
                                                and (scene.depth_dir / name).with_suffix(".npy").is_file())
-            err = _depth_errors(model, scene, name, device) if use_depth else _sfm_errors(model, scene, name, device)
+            err = (_depth_errors(model, scene, name, device, where) if use_depth
+                   else _sfm_errors(model, scene, name, device))
             sources[name] = "depth" if use_depth else "sfm"
             if len(err):
                 all_err.append(err)
@@ -104,9 +137,9 @@ def coord_errors(model: PixSelectNet, scene: Scene, names: list[str] | None = No
 
 
 def scene_coord_error(model: PixSelectNet, scene: Scene, names: list[str] | None = None, *,
-                      source: Source = "auto", device=None) -> float:
+                      source: Source = "auto", where: Literal["sfm", "all"] = "sfm", device=None) -> float:
     """Median scene-coordinate error (scene units) over ``names`` (see the module doc for the ground truth)."""
-    return coord_errors(model, scene, names, source=source, device=device).median
+    return coord_errors(model, scene, names, source=source, where=where, device=device).median
 
 
 def default_eval_names(scene: Scene) -> tuple[list[str], str]:

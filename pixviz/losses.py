@@ -1,4 +1,5 @@
-"""PixSelect's training losses: L_sim (heatmap), L_3D (scene coordinates), L_rep (reprojection).
+"""PixSelect's training losses: L_sim (heatmap), L_3D (scene coordinates), L_rep (reprojection), and an optional
+peakiness term for the heatmap's scale (:func:`peak_loss`).
 
 Keypoints come padded to ``K`` per image with a mask; every mean is over the valid keypoints of the whole batch.
 Pixel coordinates follow the COLMAP convention in network-input pixels; the prediction at a keypoint is read from
@@ -57,13 +58,15 @@ def project_points(xyz_BK3: torch.Tensor, K_B33: torch.Tensor, pose_B44: torch.T
 
 def reprojection_loss(pred_xyz_BK3: torch.Tensor, uv_BK2: torch.Tensor, K_B33: torch.Tensor,
                       pose_B44: torch.Tensor, mask_BK: torch.Tensor, *, gt_xyz_BK3: torch.Tensor | None = None,
-                      min_depth: float = 0.1, max_reproj: float = 1000.0) -> torch.Tensor:
+                      min_depth: float = 0.1, max_reproj: float = 1000.0,
+                      soft_clamp: float | None = None) -> torch.Tensor:
     """L_rep: mean reprojection distance in pixels under the GT pose and intrinsics.
 
     Robust as in DSAC*: where a prediction lies closer than ``min_depth`` to the camera (or behind it), or
     reprojects more than ``max_reproj`` pixels off, its term is the 3D distance to ``gt_xyz_BK3`` instead (when
     given; else the depth is clamped to ``min_depth`` and the pixel error capped at ``max_reproj``). The switch
-    makes the loss finite everywhere and still pulls such points in front of the camera.
+    makes the loss finite everywhere and still pulls such points in front of the camera. With ``soft_clamp``
+    ``c``, errors ``e > c`` count as ``sqrt(c * e)`` (DSAC*'s soft clamp: large errors pull less).
     """
     R, t = pose_B44[:, :3, :3], pose_B44[:, :3, 3]
     cam_BK3 = torch.einsum("bij,bkj->bki", R, pred_xyz_BK3) + t[:, None]
@@ -73,6 +76,8 @@ def reprojection_loss(pred_xyz_BK3: torch.Tensor, uv_BK2: torch.Tensor, K_B33: t
     uv_pred_BK2 = img_BK3[..., :2] / safe_depth_BK[..., None]
     err_BK = _norm(uv_pred_BK2 - uv_BK2, EPS)
     valid_BK = (depth_BK >= min_depth) & (err_BK <= max_reproj)
+    if soft_clamp is not None and soft_clamp > 0:
+        err_BK = torch.where(err_BK > soft_clamp, torch.sqrt(soft_clamp * err_BK.clamp_min(soft_clamp)), err_BK)
     if gt_xyz_BK3 is not None:
         fallback_BK = _norm(pred_xyz_BK3 - gt_xyz_BK3, EPS)
     else:
@@ -102,6 +107,22 @@ def sim_loss(heat_B1hw: torch.Tensor, ref_B1hw: torch.Tensor, patch: int = 4,
             return heat_B1hw.sum() * 0.0
         return 1.0 - (cos * nonempty).sum() / n
     raise ValueError(f"empty must be 'zero' or 'ignore', not {empty!r}")
+
+
+def peak_loss(heat_B1hw: torch.Tensor, ref_B1hw: torch.Tensor, patch: int = 4) -> torch.Tensor:
+    """1 - mean over the N x N patches that hold keypoints of ``max(pred) - mean(pred)`` (R2D2's peakiness).
+
+    Cosine similarity is blind to the heatmap's scale; this term lifts each keypoint patch's peak towards 1, so
+    that scores are comparable across images (thresholds like 0.7 mean something). Empty reference patches are
+    left to :func:`sim_loss`. 1.0 (no gradient) when no patch holds a keypoint.
+    """
+    mx = F.max_pool2d(heat_B1hw, patch, stride=patch, ceil_mode=True)
+    mean = F.avg_pool2d(heat_B1hw, patch, stride=patch, ceil_mode=True)
+    nonempty = (F.max_pool2d(ref_B1hw, patch, stride=patch, ceil_mode=True) > 0).to(heat_B1hw.dtype)
+    n = nonempty.sum()
+    if n == 0:
+        return heat_B1hw.sum() * 0.0 + 1.0
+    return 1.0 - ((mx - mean) * nonempty).sum() / n
 
 
 def keypoint_heatmap(uv_BK2: torch.Tensor, mask_BK: torch.Tensor, h: int, w: int, stride: int) -> torch.Tensor:

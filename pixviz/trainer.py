@@ -9,11 +9,17 @@ Every iteration draws its images and augmentation from ``numpy.random.default_rn
 a run resumed from a checkpoint (weights, optimizer state, iteration, curve) continues exactly as if it had not
 stopped. Under ``torchrun`` (``WORLD_SIZE`` > 1) training is data-parallel with DistributedDataParallel: gloo on
 CPUs, NCCL on GPUs; rank 0 writes checkpoints and the progress bar.
+
+Hooks: ``on_step(iteration, stage, losses, model)`` runs after every optimizer step. With ``--rerun`` the trainer
+asks ``pixviz.rerun_log.training_hook(scene=..., training_set=..., out=...)`` (on rank 0) for one more such
+callable; when that module or function does not exist it says so and trains without it. The model has no
+dropout or batch norm, so a hook may run a probe image through it under ``torch.no_grad()`` without ``eval()``.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import importlib
 import importlib.util
 import logging
 import math
@@ -21,6 +27,7 @@ import os
 import sys
 import time
 from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -31,81 +38,18 @@ import torch.distributed as dist
 
 from pixviz import progress
 from pixviz.checkpoint import check_scene, read_checkpoint, save_checkpoint
-from pixviz.dataset import AugmentConfig, TrainingSet, collate, make_sample
+from pixviz.dataset import TrainingSet, collate, make_sample
 from pixviz.errors import PixvizError
 from pixviz.inference import resolve_device
-from pixviz.losses import coord_loss, keypoint_heatmap, reprojection_loss, sample_at, sim_loss
+from pixviz.losses import coord_loss, keypoint_heatmap, peak_loss, reprojection_loss, sample_at, sim_loss
 from pixviz.network import NetConfig, PixSelectNet, get_config
 from pixviz.scene import Scene, load_scene
+from pixviz.train_config import TRAIN_PRESETS, TrainConfig, preset  # noqa: F401  (re-exported)
 
 _logger = logging.getLogger(__name__)
 
 Stage = Literal["3d", "joint"]
 OnStep = Callable[[int, str, dict[str, float], PixSelectNet], Any]
-
-
-@dataclass
-class TrainConfig:
-    """Training settings; :data:`TRAIN_PRESETS` holds one per network config."""
-
-    config: Literal["tiny", "cpu", "paper"] = "cpu"  # the network config (pixviz.network.CONFIGS)
-    iters_3d: int = 3000  # stage 1: L_3D only
-    iters_joint: int = 1500  # stage 2: L_sim + L_rep + L_3D
-    batch_size: int = 2
-    lr: float = 1e-3
-    lr_schedule: Literal["constant", "cosine"] = "cosine"  # cosine: from lr to lr * lr_min_factor over both stages
-    lr_min_factor: float = 0.05
-    warmup: int = 50  # iterations of linear warm-up from lr / 10
-    weight_decay: float = 5e-4
-    lambda_sim: float = 1.0
-    lambda_rep: float = 0.1
-    lambda_3d: float = 1.0
-    sim_patch: int = 4  # L_sim patch side, in output cells
-    sim_empty: Literal["zero", "ignore"] = "zero"  # how L_sim treats patches without keypoints
-    rep_min_depth: float = 0.05  # L_rep near plane, as a fraction of the median keypoint depth
-    rep_max_px: float = 1000.0  # L_rep switches to L_3D beyond this reprojection error
-    max_keypoints: int = 1024  # per image and iteration (a random subset beyond)
-    augment: bool = True
-    scale_min: float = 2.0 / 3.0
-    scale_max: float = 1.5
-    rotation_deg: float = 30.0
-    jitter: float = 0.3  # brightness, contrast and saturation amplitude (hue: jitter / 6)
-    seed: int = 0
-    device: Literal["auto", "cpu", "cuda"] = "auto"
-    num_threads: int = 0  # torch threads per process; 0: the cores divided by the processes on this machine
-    channels_last: bool = False
-    checkpoint_every: int = 500  # iterations (and at least every checkpoint_seconds)
-    checkpoint_seconds: float = 300.0
-    log_every: int = 25  # iterations per point of the training curve
-    rerun: bool = False
-
-    @property
-    def total_iters(self) -> int:
-        return self.iters_3d + self.iters_joint
-
-    def augment_config(self) -> AugmentConfig:
-        return AugmentConfig(enabled=self.augment, scale_min=self.scale_min, scale_max=self.scale_max,
-                             rotation_deg=self.rotation_deg, brightness=self.jitter, contrast=self.jitter,
-                             saturation=self.jitter, hue=self.jitter / 6)
-
-
-TRAIN_PRESETS: dict[str, TrainConfig] = {
-    # The paper: 400k + 200k iterations at lr 1e-4 (on a GPU, for days).
-    "paper": TrainConfig(config="paper", iters_3d=400_000, iters_joint=200_000, batch_size=1, lr=1e-4,
-                         lr_schedule="constant", warmup=0, sim_patch=8, checkpoint_every=5000),
-    # Minutes on a laptop CPU: lr 1e-3 with a cosine decay, batch 2, output stride 8 (docs/training.md).
-    "cpu": TrainConfig(config="cpu", iters_3d=3000, iters_joint=1500, batch_size=2, lr=1e-3),
-    # Tests: a few hundred iterations on tiny images.
-    "tiny": TrainConfig(config="tiny", iters_3d=150, iters_joint=150, batch_size=2, lr=1e-3, warmup=10,
-                        lr_schedule="constant", log_every=10, max_keypoints=512),
-}
-
-
-def preset(name: str) -> TrainConfig:
-    try:
-        return dataclasses.replace(TRAIN_PRESETS[name])
-    except KeyError:
-        raise PixvizError(f"unknown config {name!r} (known: {', '.join(TRAIN_PRESETS)})") from None
 
 
 def learning_rate(conf: TrainConfig, iteration: int) -> float:
@@ -149,6 +93,24 @@ def _init_distributed(device: torch.device) -> _Dist:
     return ctx
 
 
+def auto_threads(local_world: int = 1) -> int:
+    """Torch threads per process: the cores divided among this machine's processes, fewer when other work already
+    keeps cores busy (1-minute load average). On a shared 2-core machine, two spinning threads competing with
+    other processes ran 1.5-10x slower than one thread (docs/training.md)."""
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except AttributeError:
+        cores = os.cpu_count() or 1
+    per_proc = max(1, cores // max(1, local_world))
+    try:
+        free = cores - os.getloadavg()[0]
+    except OSError:
+        free = cores
+    threads = max(1, min(per_proc, int(free + 0.5)))
+    _logger.info("torch threads: %d (%d cores, %d processes here, %.1f free)", threads, cores, local_world, free)
+    return threads
+
+
 def _unwrap(model: torch.nn.Module) -> PixSelectNet:
     return model.module if isinstance(model, torch.nn.parallel.DistributedDataParallel) else model  # type: ignore
 
@@ -188,15 +150,21 @@ def compute_losses(model: torch.nn.Module, batch: Any, conf: TrainConfig, stage:
     if stage == "3d":
         with torch.no_grad():
             l_rep = reprojection_loss(pred_xyz_BK3, batch.uv_rep_BK2, batch.K_B33, batch.pose_B44, batch.mask_BK,
-                                      gt_xyz_BK3=batch.xyz_BK3, min_depth=min_depth, max_reproj=conf.rep_max_px)
+                                      gt_xyz_BK3=batch.xyz_BK3, min_depth=min_depth, max_reproj=conf.rep_max_px,
+                                      soft_clamp=conf.rep_soft_px)
         return conf.lambda_3d * l_3d, {"l_3d": l_3d, "l_rep": l_rep}
     l_rep = reprojection_loss(pred_xyz_BK3, batch.uv_rep_BK2, batch.K_B33, batch.pose_B44, batch.mask_BK,
-                              gt_xyz_BK3=batch.xyz_BK3, min_depth=min_depth, max_reproj=conf.rep_max_px)
+                              gt_xyz_BK3=batch.xyz_BK3, min_depth=min_depth, max_reproj=conf.rep_max_px,
+                                      soft_clamp=conf.rep_soft_px)
     h, w = heat_B1hw.shape[-2:]
     ref_B1hw = keypoint_heatmap(batch.uv_BK2, batch.mask_BK, h, w, stride)
     l_sim = sim_loss(heat_B1hw, ref_B1hw, conf.sim_patch, conf.sim_empty)
     total = conf.lambda_sim * l_sim + conf.lambda_rep * l_rep + conf.lambda_3d * l_3d
-    return total, {"l_3d": l_3d, "l_rep": l_rep, "l_sim": l_sim}
+    parts = {"l_3d": l_3d, "l_rep": l_rep, "l_sim": l_sim}
+    if conf.lambda_peak:
+        parts["l_peak"] = peak_loss(heat_B1hw, ref_B1hw, conf.sim_patch)
+        total = total + conf.lambda_peak * parts["l_peak"]
+    return total, parts
 
 
 def make_batch(data: TrainingSet, conf: TrainConfig, iteration: int, rank: int):
@@ -206,6 +174,30 @@ def make_batch(data: TrainingSet, conf: TrainConfig, iteration: int, rank: int):
     aug = conf.augment_config()
     samples = [make_sample(data.images[i], rng, aug, max_keypoints=conf.max_keypoints) for i in idx]
     return collate(samples, data.conf.output_stride)
+
+
+class _Prefetcher:
+    """Builds the next iteration's batch (augmentation, collation) in a thread while the current one trains."""
+
+    def __init__(self, data: TrainingSet, conf: TrainConfig, rank: int, last: int) -> None:
+        self.data, self.conf, self.rank, self.last = data, conf, rank, last
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="pixviz-batch")
+        self.pending: dict[int, Future] = {}
+
+    def _submit(self, it: int) -> None:
+        if it <= self.last and it not in self.pending:
+            self.pending[it] = self.pool.submit(make_batch, self.data, self.conf, it, self.rank)
+
+    def get(self, it: int):
+        self._submit(it)
+        fut = self.pending.pop(it)
+        self._submit(it + 1)
+        return fut.result()
+
+    def close(self) -> None:
+        for f in self.pending.values():
+            f.cancel()
+        self.pool.shutdown(wait=True)
 
 
 # --- the entry --------------------------------------------------------------------------------------------------
@@ -219,7 +211,8 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
         out: The checkpoint file, rewritten atomically during training and at the end.
         resume: Continue from ``out`` if it exists (same scene and network config required).
         on_step: Called after every optimizer step on every rank as ``on_step(iteration, stage, losses, model)``
-            with the losses as floats (``l_3d``, ``l_rep``, ``l_sim`` in stage joint, ``total``, ``lr``) and the
+            with the losses as floats (``l_3d``, ``l_rep``, ``l_sim`` in stage joint, ``total``, ``lr``,
+            ``grad_norm``) and the
             unwrapped model (in train mode: don't change it).
         net_conf: A network config not in :data:`pixviz.network.CONFIGS` (for experiments); default
             ``CONFIGS[conf.config]``.
@@ -230,7 +223,7 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
     if ctx.active and device.type == "cuda":
         device = torch.device("cuda", ctx.local_rank)
         torch.cuda.set_device(device)
-    threads = conf.num_threads or max(1, (os.cpu_count() or 1) // ctx.local_world)
+    threads = conf.num_threads or auto_threads(ctx.local_world)
     torch.set_num_threads(threads)
     try:
         net_conf = net_conf or get_config(conf.config)
@@ -301,6 +294,7 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
     window: dict[str, list[float]] = {}
     t_window, n_window = time.perf_counter(), 0
     last_save_t, done = time.perf_counter(), start
+    prefetcher = _Prefetcher(data, conf, ctx.rank, total)
     try:
         for it in range(start + 1, total + 1):
             if stage_of(conf, it) != stage:
@@ -311,17 +305,18 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
             lr = learning_rate(conf, it)
             for g in optimizer.param_groups:
                 g["lr"] = lr
-            batch = make_batch(data, conf, it, ctx.rank).to(device, channels_last=conf.channels_last)
+            batch = prefetcher.get(it).to(device, channels_last=conf.channels_last)
             loss, parts = compute_losses(wrapped, batch, conf, stage, stride=stride, min_depth=min_depth)
             if not torch.isfinite(loss):
                 raise PixvizError(f"the loss became {loss.item()} at iteration {it}; try a lower --lr")
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
+            grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), conf.grad_clip or float("inf"))
             optimizer.step()
             done = it
 
             values = {k: float(v.detach()) for k, v in parts.items()}
-            values["total"], values["lr"] = float(loss.detach()), lr
+            values["total"], values["lr"], values["grad_norm"] = float(loss.detach()), lr, float(grad_norm)
             for k, v in values.items():
                 window.setdefault(k, []).append(v)
             n_window += 1
@@ -330,7 +325,8 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
             if bar is not None:
                 bar.update(1)
                 if it % 5 == 0 or it == total:
-                    bar.set_postfix_str(" ".join(f"{k}={v:.4g}" for k, v in values.items() if k != "total"))
+                    bar.set_postfix_str(" ".join(f"{k}={v:.4g}" for k, v in values.items()
+                                                   if k not in ("total", "grad_norm")))
             if it % conf.log_every == 0 or it == total or stage_of(conf, it + 1) != stage:
                 now = time.perf_counter()
                 entry: dict[str, Any] = {"iteration": it, "stage": stage,
@@ -349,6 +345,8 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
         if bar is not None:
             bar.close()
         raise
+    finally:
+        prefetcher.close()
     if bar is not None:
         bar.close()
     save(total, finished=True)

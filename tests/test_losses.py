@@ -5,8 +5,8 @@ import math
 import pytest
 import torch
 
-from pixviz.losses import (coord_loss, keypoint_heatmap, project_points, reprojection_loss, sample_at,
-                           sim_loss)
+from pixviz.losses import (coord_loss, keypoint_heatmap, peak_loss, project_points, reprojection_loss,
+                           sample_at, sim_loss)
 
 
 def test_coord_loss_known_value_and_mask():
@@ -33,6 +33,11 @@ def test_reprojection_loss_known_value():
     target = uv + torch.tensor([[[3.0, 4.0], [0.0, -2.0]]])  # errors 5 and 2 px
     mask = torch.ones(1, 2, dtype=torch.bool)
     assert reprojection_loss(X, target, K, pose, mask).item() == pytest.approx(3.5, abs=1e-4)
+    # DSAC*'s soft clamp: an error e above c counts sqrt(c * e): 5 px with c = 1.25 -> 2.5
+    assert reprojection_loss(X, target, K, pose, mask, soft_clamp=1.25).item() == pytest.approx((2.5 + 2.0 ** 0.5 * 1.25 ** 0.5) / 2, abs=1e-4)
+    # beyond max_reproj the term switches to the 3D distance to the target
+    far = reprojection_loss(X, target, K, pose, mask, gt_xyz_BK3=X + torch.tensor([0.0, 0.0, 0.25]), max_reproj=3.0)
+    assert far.item() == pytest.approx((0.25 + 2.0) / 2, abs=1e-4)
     # a translated camera: x_cam = X + t
     pose2 = pose.clone()
     pose2[0, :3, 3] = torch.tensor([0.0, 0.0, 1.0])  # depth 2 and 3
@@ -91,6 +96,16 @@ def test_sim_loss_all_zero_patches_no_nan(empty):
     assert torch.isfinite(loss) and torch.isfinite(pred.grad).all()
 
 
+def test_peak_loss_known_values():
+    ref = torch.tensor([[[[1.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]]]])  # patch 1 has a keypoint, patch 2 not
+    pred = torch.tensor([[[[1.0, 0.0, 1.0, 1.0], [0.0, 0.0, 1.0, 1.0]]]])
+    assert peak_loss(pred, ref, patch=2).item() == pytest.approx(1 - (1 - 0.25), abs=1e-6)  # patch 2 ignored
+    assert peak_loss(torch.full_like(pred, 0.5), ref, patch=2).item() == pytest.approx(1.0)
+    empty = peak_loss(pred.requires_grad_(True), torch.zeros_like(ref), patch=2)
+    empty.backward()
+    assert empty.item() == 1.0 and torch.isfinite(pred.grad).all()
+
+
 def test_keypoint_heatmap_cells():
     uv = torch.tensor([[[4.0, 4.0], [15.9, 0.1], [100.0, 100.0], [9.0, 17.0]]])  # 3rd outside, 4th masked
     mask = torch.tensor([[True, True, True, False]])
@@ -123,8 +138,9 @@ def test_gradcheck_reprojection_loss():
         pred[0, 0, 2] = -1.0  # one behind the camera: the 3D-distance branch
     mask = torch.ones(2, 6, dtype=torch.bool)
     mask[1, 5] = False
-    f = lambda p: reprojection_loss(p, uv, K, pose, mask, gt_xyz_BK3=gt, min_depth=0.1)  # noqa: E731
-    assert torch.autograd.gradcheck(f, (pred,))
+    for soft in (None, 0.5):
+        f = lambda p: reprojection_loss(p, uv, K, pose, mask, gt_xyz_BK3=gt, min_depth=0.1, soft_clamp=soft)  # noqa: E731
+        assert torch.autograd.gradcheck(f, (pred,))
 
 
 def test_gradcheck_sim_loss():
@@ -134,6 +150,13 @@ def test_gradcheck_sim_loss():
     ref[..., :3, :3] = 0  # one all-zero patch
     for empty in ("zero", "ignore"):
         assert torch.autograd.gradcheck(lambda p: sim_loss(p, ref, patch=3, empty=empty), (pred,))
+
+
+def test_gradcheck_peak_loss():
+    torch.manual_seed(0)
+    pred = (0.1 + 0.8 * torch.rand(1, 1, 6, 6, dtype=torch.float64)).requires_grad_(True)
+    ref = (torch.rand(1, 1, 6, 6) > 0.7).double()
+    assert torch.autograd.gradcheck(lambda p: peak_loss(p, ref, patch=3), (pred,))
 
 
 def test_gradcheck_sample_at():

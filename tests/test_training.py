@@ -95,7 +95,10 @@ def test_checkpoint_round_trip(trained, scene_dir):
     # the scene-coordinate error is defined on train images (SfM observations) and below the scene's size
     err = scene_coord_error(model, scene, scene.train_names[:2])
     assert 0 < err < scene.extent()
-    assert set(coord_errors(model, scene, scene.train_names[:1]).sources.values()) == {"sfm"}
+    assert set(coord_errors(model, scene, scene.train_names[:1], source="sfm").sources.values()) == {"sfm"}
+    if scene.has_depth and scene.test_names:  # the synthetic scene: test images against their GT depth
+        ce = coord_errors(model, scene, scene.test_names[:2])
+        assert set(ce.sources.values()) == {"depth"} and 0 < ce.median < scene.extent()
 
 
 def test_resume_continues_exactly(scene_dir, tmp_path):
@@ -242,3 +245,42 @@ def test_cli_train_and_rerun_flag(scene_dir, tmp_path):
     assert "rerun" in proc.stderr.lower()  # not available yet: said so, and trained anyway
     proc = run_cli("train", tmp_path / "nowhere", "--out", out)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
+
+
+def test_scene_coord_error_against_gt_depth(scene_dir, tmp_path):
+    """Test images with depth maps: the GT of an output cell is the back-projection of its centre pixel."""
+    import shutil
+
+    from pixviz.geometry import unproject
+    from pixviz.inference import cell_centers, input_size
+
+    src = load_scene(scene_dir)
+    dst = tmp_path / "with_depth"
+    shutil.copytree(src.model_dir, dst / "sparse" / "0")
+    (dst / "images").symlink_to(src.image_dir.resolve(), target_is_directory=True)
+    for f in ("train.txt", "test.txt"):
+        (dst / f).write_text("\n".join(getattr(src, f[:-4] + "_names")) + "\n")
+    name = src.test_names[0]
+    cam = src.camera(name)
+    depth = np.full((cam.height, cam.width), 2.0, np.float32)
+    depth[: cam.height // 2] = np.inf  # "sky": no GT
+    (dst / "depth" / name).parent.mkdir(parents=True, exist_ok=True)
+    np.save((dst / "depth" / name).with_suffix(".npy"), depth)
+    scene = load_scene(dst)
+
+    class Const(PixSelectNet):
+        def forward(self, image_B3HW, *, with_heatmap=True):
+            s = self.conf.output_stride
+            h, w = image_B3HW.shape[-2] // s, image_B3HW.shape[-1] // s
+            heat = torch.zeros(image_B3HW.shape[0], 1, h, w) if with_heatmap else None
+            return heat, torch.zeros(image_B3HW.shape[0], 3, h, w)
+
+    model = Const(CONFIGS["tiny"])
+    ce = coord_errors(model, scene, [name], where="all")
+    assert ce.sources == {name: "depth"}
+    w_in, h_in = input_size(cam.width, cam.height, model.conf)
+    uv = cell_centers(h_in // 8, w_in // 8, 8, (w_in / cam.width, h_in / cam.height)).reshape(-1, 2)
+    px = np.floor(uv)
+    keep = px[:, 1] >= cam.height // 2
+    gt = unproject(cam, scene.pose(name), px[keep] + 0.5, np.full(keep.sum(), 2.0))
+    np.testing.assert_allclose(np.sort(ce.errors), np.sort(np.linalg.norm(gt, axis=1)), rtol=1e-6)

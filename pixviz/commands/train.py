@@ -14,9 +14,9 @@ from pixviz.config import add_dataclass_args, dataclass_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from pixviz.trainer import TrainConfig
+    from pixviz.train_config import TrainConfig
 
-    from pixviz.trainer import TRAIN_PRESETS
+    from pixviz.train_config import TRAIN_PRESETS
 
     base = TrainConfig()
     diffs = []
@@ -34,10 +34,12 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from pixviz.train_config import preset
+
+    base = preset(getattr(args, "config", "cpu"))
+    conf = dataclass_from_args(base, args)
     from pixviz import trainer
 
-    base = trainer.preset(getattr(args, "config", "cpu"))
-    conf = dataclass_from_args(base, args)
     try:
         out = trainer.main(conf, args.scene, args.out, resume=args.resume)
         if trainer.is_main_process():

@@ -1,0 +1,80 @@
+"""Training settings and the named presets per network config (no heavy imports: the CLI reads this)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Literal
+
+from pixviz.errors import PixvizError
+
+
+@dataclass
+class TrainConfig:
+    """Training settings; :data:`TRAIN_PRESETS` holds one per network config."""
+
+    config: Literal["tiny", "cpu", "paper"] = "cpu"  # the network config (pixviz.network.CONFIGS)
+    iters_3d: int = 3000  # stage 1: L_3D only
+    iters_joint: int = 1500  # stage 2: L_sim + L_rep + L_3D
+    batch_size: int = 2
+    lr: float = 1e-3
+    lr_schedule: Literal["constant", "cosine"] = "cosine"  # cosine: from lr to lr * lr_min_factor over both stages
+    lr_min_factor: float = 0.05
+    warmup: int = 50  # iterations of linear warm-up from lr / 10
+    weight_decay: float = 5e-4
+    lambda_sim: float = 1.0
+    lambda_rep: float = 0.1
+    lambda_3d: float = 1.0
+    lambda_peak: float = 0.5  # R2D2's peakiness on keypoint patches (not in the paper; sets the heatmap's scale)
+    sim_patch: int = 4  # L_sim patch side, in output cells
+    sim_empty: Literal["zero", "ignore"] = "zero"  # how L_sim treats patches without keypoints
+    rep_min_depth: float = 0.05  # L_rep near plane, as a fraction of the median keypoint depth
+    rep_max_px: float = 250.0  # L_rep switches to L_3D beyond this reprojection error (input pixels)
+    rep_soft_px: float = 25.0  # ... and counts errors e above it as sqrt(rep_soft_px * e) (DSAC*: 100 at 480 px)
+    grad_clip: float = 5.0  # clip the gradient norm to this (0: no clipping)
+    max_keypoints: int = 1024  # per image and iteration (a random subset beyond)
+    augment: bool = True
+    scale_min: float = 2.0 / 3.0
+    scale_max: float = 1.5
+    rotation_deg: float = 30.0
+    jitter: float = 0.3  # brightness, contrast and saturation amplitude (hue: jitter / 6)
+    seed: int = 0
+    device: Literal["auto", "cpu", "cuda"] = "auto"
+    num_threads: int = 0  # torch threads per process; 0: the cores divided by the processes on this machine
+    channels_last: bool = False
+    checkpoint_every: int = 500  # iterations (and at least every checkpoint_seconds)
+    checkpoint_seconds: float = 300.0
+    log_every: int = 25  # iterations per point of the training curve
+    rerun: bool = False
+
+    @property
+    def total_iters(self) -> int:
+        return self.iters_3d + self.iters_joint
+
+    def augment_config(self):
+        """The :class:`pixviz.dataset.AugmentConfig` these settings describe."""
+        from pixviz.dataset import AugmentConfig
+
+        return AugmentConfig(enabled=self.augment, scale_min=self.scale_min, scale_max=self.scale_max,
+                             rotation_deg=self.rotation_deg, brightness=self.jitter, contrast=self.jitter,
+                             saturation=self.jitter, hue=self.jitter / 6)
+
+
+TRAIN_PRESETS: dict[str, TrainConfig] = {
+    # The paper: 400k + 200k iterations at lr 1e-4 (on a GPU, for days).
+    "paper": TrainConfig(config="paper", iters_3d=400_000, iters_joint=200_000, batch_size=1, lr=1e-4,
+                         lr_schedule="constant", warmup=0, sim_patch=8, rep_max_px=1000.0, rep_soft_px=100.0,
+                         grad_clip=0.0, checkpoint_every=5000),
+    # Minutes on a laptop CPU: lr 1e-3 with a cosine decay, batch 2, output stride 8 (docs/training.md).
+    "cpu": TrainConfig(config="cpu", iters_3d=3000, iters_joint=1500, batch_size=2, lr=1e-3),
+    # Tests: a few hundred iterations on tiny images.
+    "tiny": TrainConfig(config="tiny", iters_3d=150, iters_joint=150, batch_size=2, lr=1e-3, warmup=10,
+                        lr_schedule="constant", log_every=10, max_keypoints=512),
+}
+
+
+def preset(name: str) -> TrainConfig:
+    try:
+        return dataclasses.replace(TRAIN_PRESETS[name])
+    except KeyError:
+        raise PixvizError(f"unknown config {name!r} (known: {', '.join(TRAIN_PRESETS)})") from None
