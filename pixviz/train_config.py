@@ -14,10 +14,10 @@ class TrainConfig:
     """Training settings; :data:`TRAIN_PRESETS` holds one per network config."""
 
     config: Literal["tiny", "cpu", "paper"] = "cpu"  # the network config (pixviz.network.CONFIGS)
-    iters_3d: int = 3000  # stage 1: L_3D only
-    iters_joint: int = 1500  # stage 2: L_sim + L_rep + L_3D
-    batch_size: int = 2
-    lr: float = 1e-3
+    iters_3d: int = 2000  # stage 1: L_3D only
+    iters_joint: int = 1000  # stage 2: L_sim + L_rep + L_3D
+    batch_size: int = 4
+    lr: float = 5e-4
     lr_schedule: Literal["constant", "cosine"] = "cosine"  # cosine: from lr to lr * lr_min_factor over both stages
     lr_min_factor: float = 0.05
     warmup: int = 50  # iterations of linear warm-up from lr / 10
@@ -40,7 +40,7 @@ class TrainConfig:
     jitter: float = 0.3  # brightness, contrast and saturation amplitude (hue: jitter / 6)
     seed: int = 0
     device: Literal["auto", "cpu", "cuda"] = "auto"
-    num_threads: int = 0  # torch threads per process; 0: the cores divided by the processes on this machine
+    num_threads: int = 0  # torch threads per process; 0: the cores other processes leave free, re-checked
     channels_last: bool = False
     checkpoint_every: int = 500  # iterations (and at least every checkpoint_seconds)
     checkpoint_seconds: float = 300.0
@@ -65,10 +65,10 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(config="paper", iters_3d=400_000, iters_joint=200_000, batch_size=1, lr=1e-4,
                          lr_schedule="constant", warmup=0, sim_patch=8, rep_max_px=1000.0, rep_soft_px=100.0,
                          grad_clip=0.0, checkpoint_every=5000),
-    # Minutes on a laptop CPU: lr 1e-3 with a cosine decay, batch 2, output stride 8 (docs/training.md).
-    "cpu": TrainConfig(config="cpu", iters_3d=3000, iters_joint=1500, batch_size=2, lr=1e-3),
+    # Minutes on a laptop CPU: lr 5e-4 with warm-up and cosine decay, batch 4, gradient clipping (docs/training.md).
+    "cpu": TrainConfig(config="cpu", iters_3d=2000, iters_joint=1000, batch_size=4, lr=5e-4),
     # Tests: a few hundred iterations on tiny images.
-    "tiny": TrainConfig(config="tiny", iters_3d=150, iters_joint=150, batch_size=2, lr=1e-3, warmup=10,
+    "tiny": TrainConfig(config="tiny", iters_3d=150, iters_joint=150, batch_size=4, lr=5e-4, warmup=10,
                         lr_schedule="constant", log_every=10, max_keypoints=512),
 }
 

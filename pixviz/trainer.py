@@ -93,22 +93,65 @@ def _init_distributed(device: torch.device) -> _Dist:
     return ctx
 
 
-def auto_threads(local_world: int = 1) -> int:
-    """Torch threads per process: the cores divided among this machine's processes, fewer when other work already
-    keeps cores busy (1-minute load average). On a shared 2-core machine, two spinning threads competing with
-    other processes ran 1.5-10x slower than one thread (docs/training.md)."""
+def _cores() -> int:
     try:
-        cores = len(os.sched_getaffinity(0))
+        return len(os.sched_getaffinity(0))
     except AttributeError:
-        cores = os.cpu_count() or 1
-    per_proc = max(1, cores // max(1, local_world))
+        return os.cpu_count() or 1
+
+
+def _cpu_times() -> tuple[float, float] | None:
+    """``(busy, total)`` jiffies of the whole machine from /proc/stat (None where there is none)."""
     try:
-        free = cores - os.getloadavg()[0]
-    except OSError:
-        free = cores
-    threads = max(1, min(per_proc, int(free + 0.5)))
-    _logger.info("torch threads: %d (%d cores, %d processes here, %.1f free)", threads, cores, local_world, free)
-    return threads
+        with open("/proc/stat") as f:
+            vals = [float(v) for v in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+    idle = vals[3] + (vals[4] if len(vals) > 4 else 0.0)
+    total = sum(vals[:8])
+    return total - idle, total
+
+
+class ThreadTuner:
+    """Chooses the torch thread count from the cores that other processes leave free, and re-checks while training.
+
+    On a shared 2-core machine, two OpenMP threads competing with other processes ran 0.4-10 it/s (a descheduled
+    spinning thread stalls the other), one thread a steady 4.4-8 it/s; on a free machine two threads are faster.
+    So: threads = the cores per process on this machine, minus the cores other processes kept busy over the last
+    window (the machine's busy time from /proc/stat minus this process's own CPU time).
+    """
+
+    def __init__(self, local_world: int = 1, every: int = 200) -> None:
+        self.cores = _cores()
+        self.max_threads = max(1, self.cores // max(1, local_world))
+        self.every = every
+        self._mark()
+
+    def _mark(self) -> None:
+        self.t_wall, self.t_own, self.stat = time.perf_counter(), sum(os.times()[:2]), _cpu_times()
+
+    def choose(self) -> int:
+        """Threads for the next window, from the window since the last call (or since construction)."""
+        wall, own, stat = time.perf_counter(), sum(os.times()[:2]), _cpu_times()
+        threads = self.max_threads
+        if stat is not None and self.stat is not None and stat[1] > self.stat[1] and wall > self.t_wall:
+            n_cpu = os.cpu_count() or self.cores
+            busy_cores = (stat[0] - self.stat[0]) / (stat[1] - self.stat[1]) * n_cpu
+            own_cores = (own - self.t_own) / (wall - self.t_wall)
+            others = max(0.0, busy_cores - own_cores)
+            threads = max(1, min(self.max_threads, int(self.cores - others + 0.5)))
+            _logger.debug("threads: %d (other processes busy on %.1f of %d cores)", threads, others, self.cores)
+        self._mark()
+        return threads
+
+    def initial(self, sample_s: float = 0.3) -> int:
+        time.sleep(sample_s)
+        return self.choose()
+
+
+def auto_threads(local_world: int = 1) -> int:
+    """A one-off :class:`ThreadTuner` choice (samples the machine for 0.3 s)."""
+    return ThreadTuner(local_world).initial()
 
 
 def _unwrap(model: torch.nn.Module) -> PixSelectNet:
@@ -223,8 +266,8 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
     if ctx.active and device.type == "cuda":
         device = torch.device("cuda", ctx.local_rank)
         torch.cuda.set_device(device)
-    threads = conf.num_threads or auto_threads(ctx.local_world)
-    torch.set_num_threads(threads)
+    tuner = ThreadTuner(ctx.local_world) if conf.num_threads <= 0 else None
+    torch.set_num_threads(conf.num_threads if tuner is None else tuner.initial())
     try:
         net_conf = net_conf or get_config(conf.config)
     except ValueError as e:
@@ -302,6 +345,10 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
                 wrapped = _wrap_for_stage(model, stage, ctx, device)
                 if bar is not None:
                     bar.set_description(f"train [{'1/2 L_3D' if stage == '3d' else '2/2 joint'}]")
+            if tuner is not None and it % tuner.every == 0:
+                n = tuner.choose()
+                if n != torch.get_num_threads():
+                    torch.set_num_threads(n)
             lr = learning_rate(conf, it)
             for g in optimizer.param_groups:
                 g["lr"] = lr

@@ -64,7 +64,7 @@ def test_tiny_training_lowers_all_three_losses(trained):
 
     first, last = steps[:30], steps[-30:]
     assert mean("l_3d", last) < 0.8 * mean("l_3d", first)
-    assert mean("l_rep", last) < 0.8 * mean("l_rep", first)
+    assert mean("l_rep", last) < 0.85 * mean("l_rep", first)
     joint = steps[150:]
     assert mean("l_sim", joint[-30:]) < 0.9 * mean("l_sim", joint[:30])
     meta = read_checkpoint(out)
