@@ -179,7 +179,8 @@ class PixSelectNet(nn.Module):
         layers = []
         c_in = 3
         for (name, k, s), w in zip(ENCODER_LAYERS, conf.encoder_widths):
-            layers.append((name, nn.Sequential(nn.Conv2d(c_in, w, k, stride=s, padding=k // 2), _act(conf.encoder_act))))
+            conv = nn.Conv2d(c_in, w, k, stride=s, padding=k // 2)
+            layers.append((name, nn.Sequential(conv, _act(conf.encoder_act))))
             enc_width[name] = w
             c_in = w
         self.encoder = nn.ModuleDict(layers)

@@ -154,10 +154,6 @@ def auto_threads(local_world: int = 1) -> int:
     return ThreadTuner(local_world).initial()
 
 
-def _unwrap(model: torch.nn.Module) -> PixSelectNet:
-    return model.module if isinstance(model, torch.nn.parallel.DistributedDataParallel) else model  # type: ignore
-
-
 def _wrap_for_stage(model: PixSelectNet, stage: Stage, ctx: _Dist, device: torch.device) -> torch.nn.Module:
     """Freeze the heatmap branch in stage ``3d``; wrap in DDP (which only syncs parameters that need grads)."""
     for p in model.heatmap_branch.parameters():

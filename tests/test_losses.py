@@ -34,7 +34,8 @@ def test_reprojection_loss_known_value():
     mask = torch.ones(1, 2, dtype=torch.bool)
     assert reprojection_loss(X, target, K, pose, mask).item() == pytest.approx(3.5, abs=1e-4)
     # DSAC*'s soft clamp: an error e above c counts sqrt(c * e): 5 px with c = 1.25 -> 2.5
-    assert reprojection_loss(X, target, K, pose, mask, soft_clamp=1.25).item() == pytest.approx((2.5 + 2.0 ** 0.5 * 1.25 ** 0.5) / 2, abs=1e-4)
+    soft = reprojection_loss(X, target, K, pose, mask, soft_clamp=1.25).item()
+    assert soft == pytest.approx((2.5 + math.sqrt(2.0 * 1.25)) / 2, abs=1e-4)
     # beyond max_reproj the term switches to the 3D distance to the target
     far = reprojection_loss(X, target, K, pose, mask, gt_xyz_BK3=X + torch.tensor([0.0, 0.0, 0.25]), max_reproj=3.0)
     assert far.item() == pytest.approx((0.25 + 2.0) / 2, abs=1e-4)
@@ -139,7 +140,9 @@ def test_gradcheck_reprojection_loss():
     mask = torch.ones(2, 6, dtype=torch.bool)
     mask[1, 5] = False
     for soft in (None, 0.5):
-        f = lambda p: reprojection_loss(p, uv, K, pose, mask, gt_xyz_BK3=gt, min_depth=0.1, soft_clamp=soft)  # noqa: E731
+        def f(p, soft=soft):
+            return reprojection_loss(p, uv, K, pose, mask, gt_xyz_BK3=gt, min_depth=0.1, soft_clamp=soft)
+
         assert torch.autograd.gradcheck(f, (pred,))
 
 

@@ -21,7 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     base = TrainConfig()
     diffs = []
     for name, pre in TRAIN_PRESETS.items():
-        changed = [f"{k.replace('_', '-')}={v}" for k, v in vars(pre).items() if v != getattr(base, k) and k != "config"]
+        changed = [f"{k.replace('_', '-')}={v}" for k, v in vars(pre).items()
+                   if v != getattr(base, k) and k != "config"]
         diffs.append(f"  {name}: " + (", ".join(changed) if changed else "the defaults shown"))
     p = sub.add_parser("train", help="train the network (two stages: L_3D, then L_sim + L_rep + L_3D)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
