@@ -1,6 +1,7 @@
 """Training end to end on a small mapped scene: losses fall, checkpoints, resume, wrong scene, DDP, the CLI."""
 
 import dataclasses
+import importlib
 import os
 import pickle
 import socket
@@ -242,7 +243,11 @@ def test_cli_train_and_rerun_flag(scene_dir, tmp_path):
                    "--device", "cpu", "--rerun", check=True)
     assert out.is_file() and read_checkpoint(out)["iteration"] == 5
     assert "train: 5 iterations" in proc.stdout and "median scene-coordinate error" in proc.stdout
-    assert "rerun" in proc.stderr.lower()  # not available yet: said so, and trained anyway
+    import importlib.util
+
+    spec = importlib.util.find_spec("pixviz.rerun_log")
+    if spec is None or not hasattr(importlib.import_module("pixviz.rerun_log"), "training_hook"):
+        assert "not available yet" in proc.stderr or "no training_hook" in proc.stderr  # said so, trained anyway
     proc = run_cli("train", tmp_path / "nowhere", "--out", out)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
 
