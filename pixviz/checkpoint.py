@@ -126,3 +126,17 @@ def load_checkpoint(path: str | Path, *, scene: Any = None, device: str | torch.
     model = model_from_checkpoint(data, path).to(resolve_device(device)).eval()
     meta = {k: v for k, v in data.items() if k not in ("model", "optimizer")}
     return model, meta
+
+
+def export_inference(src: str | Path, dst: str | Path, *, half: bool = True) -> Path:
+    """A small inference-only copy of a checkpoint: no optimizer state, weights in float16 when ``half``.
+
+    Loading casts the weights back to float32 (``load_state_dict`` copies into the model's parameters).
+    """
+    data = read_checkpoint(src)
+    data = {**data, "optimizer": None}
+    if half:
+        data["model"] = {k: v.half() if v.is_floating_point() and not k.startswith("coord_") else v
+                         for k, v in data["model"].items()}
+    atomic_write(Path(dst), lambda tmp: torch.save(data, tmp))
+    return Path(dst)
