@@ -85,6 +85,7 @@ class SiftMatcher:
         opts.max_image_size = map_conf.max_image_size
         opts.sift.max_num_features = conf.max_features
         opts.num_threads = 1
+        pycolmap.logging.minloglevel = 2  # no glog chatter on stderr
         self._extractor = pycolmap.FeatureExtractor.create(opts, device=pycolmap.Device.cpu)
         self._flann = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": conf.flann_checks})
         self._flann.add([sift_map.descriptors_MD])

@@ -37,3 +37,19 @@ def temple_subset(dst: Path, n_train: int, n_test: int = 2) -> Path:
     (dst / "train.txt").write_text("\n".join(train) + "\n")
     (dst / "test.txt").write_text("\n".join(test) + "\n")
     return dst
+
+
+def listening_addresses(port: int) -> set[str]:
+    """Local addresses (hex, as /proc/net/tcp{,6} write them) of sockets listening on ``port``."""
+    found = set()
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        try:
+            lines = Path(table).read_text().splitlines()[1:]
+        except OSError:
+            continue
+        for line in lines:
+            parts = line.split()
+            addr, p = parts[1].rsplit(":", 1)
+            if int(p, 16) == port and parts[3] == "0A":  # LISTEN
+                found.add(addr)
+    return found

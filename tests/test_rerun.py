@@ -24,7 +24,7 @@ from pixviz.pnp import PnPConfig
 from pixviz.scene import load_scene
 from pixviz.selection import SelectConfig
 
-from .helpers import ROOT, TEMPLE, run_cli, temple_subset
+from .helpers import ROOT, TEMPLE, run_cli, temple_subset, listening_addresses
 
 rr = pytest.importorskip("rerun")
 from pixviz.rerun_log import LAYOUTS, RunRecorder, record_run  # noqa: E402
@@ -277,22 +277,6 @@ def test_record_cli(small_scene, tmp_path):
 
 
 # --- the web viewer in a real browser ---------------------------------------------------------------------------
-def _listening_addresses(port: int) -> set[str]:
-    """Local addresses of sockets listening on ``port`` (from /proc/net/tcp and tcp6)."""
-    found = set()
-    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
-        try:
-            lines = Path(table).read_text().splitlines()[1:]
-        except OSError:
-            continue
-        for line in lines:
-            parts = line.split()
-            addr, p = parts[1].rsplit(":", 1)
-            if int(p, 16) == port and parts[3] == "0A":  # LISTEN
-                found.add(addr)
-    return found
-
-
 def _group_alive(pgid: int) -> bool:
     try:
         os.killpg(pgid, 0)
@@ -310,7 +294,7 @@ def test_web_viewer_binds_loopback_and_stops(recorded):
     try:
         pgid = os.getpgid(viewer.proc.pid)
         for port in (viewer.grpc_port, viewer.web_port):
-            assert _listening_addresses(port) == {"0100007F"}  # 127.0.0.1 only
+            assert listening_addresses(port) == {"0100007F"}  # 127.0.0.1 only
         assert viewer.url.startswith("http://127.0.0.1:")
     finally:
         viewer.stop()
@@ -318,7 +302,7 @@ def test_web_viewer_binds_loopback_and_stops(recorded):
     while _group_alive(pgid) and time.monotonic() < deadline:
         time.sleep(0.2)
     assert not _group_alive(pgid)
-    assert not _listening_addresses(viewer.grpc_port) and not _listening_addresses(viewer.web_port)
+    assert not listening_addresses(viewer.grpc_port) and not listening_addresses(viewer.web_port)
 
 
 def _scene_is_drawn(png: bytes) -> tuple[bool, str]:

@@ -73,6 +73,10 @@ def app(wall, tmp_path):
 
 def test_serves_on_loopback_with_the_scene(app, wall):
     assert app.server.get_host() == "127.0.0.1" and app.url.startswith("http://127.0.0.1:")
+    from .helpers import listening_addresses
+
+    port = int(app.url.rstrip("/").rsplit(":", 1)[1])
+    assert listening_addresses(port) == {"0100007F"}  # the socket is on 127.0.0.1, nothing else
     assert http_ok(app.url)
     assert list(app.scene3d.test_frustums) == wall.test_names
     assert app.scene3d.points.precision == "float32" and len(app.scene3d.points.points) == wall.num_points3D
