@@ -56,3 +56,13 @@ def test_sift_without_database_is_a_user_error():
     loc = Localizer(load_scene(TEMPLE), model=None)
     with pytest.raises(PixvizError, match="run `pixviz map`"):
         loc.localize("templeR0004.png", SIFT, PnPConfig())
+
+
+def test_sift_localizes_the_tiny_synthetic_scene(tiny_scene):
+    scene = load_scene(tiny_scene)
+    loc = Localizer(scene, model=None)
+    results = [loc.localize(n, SIFT, PnPConfig()) for n in scene.test_names]
+    ok = [r for r in results if r.ok]
+    assert len(ok) >= 0.75 * len(results)
+    t = np.array([r.t_err for r in ok])
+    assert np.median(t) < 0.01 * scene.extent() and np.median([r.r_err_deg for r in ok]) < 1.0
