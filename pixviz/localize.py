@@ -24,12 +24,10 @@ class LocalizeConfig:
 
 
 def resolve_device(device: str) -> str:
-    """``auto`` -> ``cuda`` when a GPU is present, else ``cpu``."""
-    if device != "auto":
-        return device
-    import torch
+    """``auto`` -> ``cuda`` when a GPU is present, else ``cpu`` (a clear error when CUDA is asked for but absent)."""
+    from pixviz.inference import resolve_device as to_torch_device
 
-    return "cuda" if torch.cuda.is_available() else "cpu"
+    return str(to_torch_device(device))
 
 
 def open_localizer(scene: Scene, ckpt: Path, *, device: str = "auto") -> Localizer:
