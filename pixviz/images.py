@@ -12,18 +12,22 @@ from pixviz.errors import PixvizError
 MAX_PIXELS = 100_000_000  # refuse decompression bombs before decoding
 
 
+class ImageReadError(PixvizError):
+    """One image could not be read: a per-image failure (the rest of a folder goes on), not a whole-run error."""
+
+
 def _read(path: Path, flags: int) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
-        raise PixvizError("image file not found", path=path)
+        raise ImageReadError("image file not found", path=path)
     if path.stat().st_size == 0:
-        raise PixvizError("image file is empty", path=path)
+        raise ImageReadError("image file is empty", path=path)
     data = np.fromfile(path, dtype=np.uint8)
     img = cv2.imdecode(data, flags)
     if img is None:
-        raise PixvizError("not a readable image (truncated or unknown format)", path=path)
+        raise ImageReadError("not a readable image (truncated or unknown format)", path=path)
     if img.shape[0] * img.shape[1] > MAX_PIXELS:
-        raise PixvizError(f"image too large ({img.shape[1]}x{img.shape[0]})", path=path)
+        raise ImageReadError(f"image too large ({img.shape[1]}x{img.shape[0]})", path=path)
     return img
 
 
@@ -33,7 +37,7 @@ def read_rgb(path: Path) -> np.ndarray:
     if img.dtype == np.uint16:
         img = (img >> 8).astype(np.uint8)
     elif img.dtype != np.uint8:
-        raise PixvizError(f"unsupported pixel type {img.dtype}", path=path)
+        raise ImageReadError(f"unsupported pixel type {img.dtype}", path=path)
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
     elif img.shape[2] == 4:

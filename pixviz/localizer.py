@@ -17,6 +17,7 @@ import pycolmap
 
 from pixviz.geometry import Pose, pose_error, unproject
 from pixviz.errors import PixvizError
+from pixviz.images import ImageReadError
 from pixviz.pnp import MIN_POINTS, PnPConfig, solve
 from pixviz.selection import SelectConfig, select
 
@@ -240,15 +241,19 @@ class Localizer:
                 return self._localize_sift(name, sel, pnp)
             pred = self.prediction(name)
             return localize_prediction(pred, self.scene.camera(name), sel, pnp, name=name, gt=self.ground_truth(name))
+        except ImageReadError as e:
+            return self._failed(name, sel, pnp, f"unreadable image ({e.message})")
         except PixvizError:
-            raise  # a user error (no mapping database, unreadable image) concerns the whole run
+            raise  # a user error (no mapping database) concerns the whole run
         except Exception as e:
             _logger.exception("query %s", name)
-            empty = np.zeros(0)
-            return QueryResult(name, f"failed: {type(e).__name__}: {e}", None, self.scene.pose(name),
-                               float("inf"), float("inf"), empty.astype(int), np.zeros((0, 2)), np.zeros((0, 3)),
-                               empty, empty.astype(bool), {"network": 0.0, "select": 0.0, "pnp": 0.0, "total": 0.0},
-                               sel, pnp)
+            return self._failed(name, sel, pnp, f"{type(e).__name__}: {e}")
+
+    def _failed(self, name: str, sel: SelectConfig, pnp: PnPConfig, reason: str) -> QueryResult:
+        empty = np.zeros(0)
+        return QueryResult(name, f"failed: {reason}", None, self.scene.pose(name), float("inf"), float("inf"),
+                           empty.astype(int), np.zeros((0, 2)), np.zeros((0, 3)), empty, empty.astype(bool),
+                           {"network": 0.0, "select": 0.0, "pnp": 0.0, "total": 0.0}, sel, pnp)
 
     @property
     def sift(self):

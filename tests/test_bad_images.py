@@ -1,0 +1,42 @@
+"""Bad images in a scene folder: each is a failed result with its reason; the rest of the split is localized."""
+
+import shutil
+
+import cv2
+import numpy as np
+
+from pixviz.localize import localize_all
+from pixviz.localizer import Localizer
+from pixviz.network import build_model
+from pixviz.pnp import PnPConfig
+from pixviz.scene import load_scene
+from pixviz.selection import SelectConfig
+
+
+def test_bad_images_fail_one_by_one(tiny_scene, tmp_path):
+    root = tmp_path / "scene"
+    shutil.copytree(tiny_scene, root, symlinks=True)
+    scene = load_scene(root)
+    names = scene.test_names[:6]
+    truncated, empty, wrong_ext, gray, deep, missing = (scene.image_path(n) for n in names)
+    data = truncated.read_bytes()
+    truncated.write_bytes(data[: len(data) // 3])
+    empty.write_bytes(b"")
+    wrong_ext.write_bytes(b"GIF89a not really an image")
+    img = cv2.imread(str(gray))
+    cv2.imwrite(str(gray), cv2.cvtColor(img, cv2.COLOR_BGR2GRAY))  # grayscale: readable
+    cv2.imwrite(str(deep), (cv2.imread(str(deep)).astype(np.uint16) * 257))  # 16-bit: readable
+    missing.unlink()
+
+    loc = Localizer(scene, build_model("tiny").eval())
+    results = {r.name: r for r in localize_all(loc, scene.test_names, SelectConfig(select="dense"), PnPConfig())}
+    assert len(results) == len(scene.test_names)  # the run went on past every bad image
+    for n, why in zip(names, ["truncated", "empty", "truncated", None, None, "not found"]):
+        r = results[n]
+        if why is None:
+            assert not r.status.startswith("failed: unreadable"), r.status
+            assert r.n_keypoints > 0
+        else:
+            assert r.status.startswith("failed: unreadable image") and why.split()[0] in r.status, r.status
+            assert r.to_json()["t_err"] is None
+    assert all(not r.status.startswith("failed: unreadable") for n, r in results.items() if n not in names)
