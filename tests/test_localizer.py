@@ -124,3 +124,20 @@ def test_malformed_results_name_file_and_line(tmp_path):
     assert e.value.line == 2
     proc = run_cli("eval", tmp_path)
     assert proc.returncode == 2 and "results.jsonl:2:" in proc.stderr and "Traceback" not in proc.stderr
+
+
+def test_interrupted_results_write_keeps_the_old_files(tmp_path, monkeypatch):
+    write_results(tmp_path, _rows())
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    import os
+
+    real_replace = os.replace
+
+    def interrupted(src, dst):  # the process "dies" just before the rename
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        write_results(tmp_path, _rows()[:1])
+    monkeypatch.setattr(os, "replace", real_replace)
+    assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # old files whole, no temp left
