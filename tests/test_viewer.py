@@ -346,3 +346,45 @@ def test_browser_end_to_end(app, tmp_path):
         finally:
             browser.close()
     assert http_ok(app.url)
+
+
+def _rss_mb() -> float:
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def test_many_clients_changing_settings(app):
+    """4 simulated clients x 100 settings changes at once (each change runs the callbacks, as a browser's
+    message does); the server answers throughout, memory stays bounded, the end state is the last setting."""
+    import threading
+
+    rng = np.random.default_rng(0)
+    plans = [[(float(rng.choice([0.2, 0.4, 0.6, 0.99])), int(rng.integers(1, 4)), int(rng.integers(20, 400)))
+              for _ in range(100)] for _ in range(4)]
+    errors, answers = [], []
+    rss0 = _rss_mb()
+
+    def client(plan, k):
+        try:
+            for j, (th, nms, kps) in enumerate(plan):
+                app.set_settings(threshold=th, nms=nms, max_kps=kps)
+                if j % 25 == 0:
+                    app.step(+1 if k % 2 else -1)
+        except Exception as e:  # noqa: BLE001 - any escape is the failure this test looks for
+            errors.append(e)
+
+    threads = [threading.Thread(target=client, args=(p, k)) for k, p in enumerate(plans)]
+    for t in threads:
+        t.start()
+    while any(t.is_alive() for t in threads) and len(answers) < 200:
+        answers.append(http_ok(app.url))
+    for t in threads:
+        t.join()
+    assert not errors and answers and all(answers)
+    app.set_settings(threshold=0.45, nms=2, max_kps=123)  # the last setting wins
+    r = app.results["A"]
+    assert (r.select.threshold, r.select.nms, r.select.max_kps) == (0.45, 2, 123)
+    assert http_ok(app.url)
+    assert _rss_mb() - rss0 < 300  # bounded: caches are capped
