@@ -44,3 +44,26 @@ def test_sigkill_during_training_then_resume(tiny_scene, tmp_path):
     assert done["finished"] and done["iteration"] == 300
     its = [h["iteration"] for h in done["history"]]
     assert its == sorted(its) and its[-1] <= 300  # the curve continues from where the kill left it
+
+
+def test_localize_rerun_gives_the_same_results(tiny_scene):
+    """What a killed and re-run `pixviz localize` relies on: the same inputs give the same results."""
+    import torch
+
+    from pixviz.localize import localize_all
+    from pixviz.localizer import Localizer
+    from pixviz.network import build_model
+    from pixviz.pnp import PnPConfig
+    from pixviz.scene import load_scene
+    from pixviz.selection import SelectConfig
+
+    torch.manual_seed(0)
+    model = build_model("tiny").eval()
+    scene = load_scene(tiny_scene)
+    names = scene.test_names[:4]
+    runs = []
+    for _ in range(2):
+        loc = Localizer(scene, model)  # a fresh process would start with no caches either
+        rows = [r.to_json() for r in localize_all(loc, names, SelectConfig(select="dense"), PnPConfig())]
+        runs.append([{k: v for k, v in row.items() if k != "timings"} for row in rows])
+    assert runs[0] == runs[1]
