@@ -16,12 +16,32 @@ class ImageReadError(PixvizError):
     """One image could not be read: a per-image failure (the rest of a folder goes on), not a whole-run error."""
 
 
+def _check_size(path: Path) -> None:
+    """Refuse huge images from their header, before decoding allocates them."""
+    import warnings
+
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # our own limit below decides
+            with Image.open(path) as im:
+                w, h = im.size
+    except (UnidentifiedImageError, OSError, ValueError):
+        return  # not something PIL knows: OpenCV's decoder decides
+    except Image.DecompressionBombError:
+        raise ImageReadError("image too large (decompression bomb)", path=path) from None
+    if w * h > MAX_PIXELS:
+        raise ImageReadError(f"image too large ({w}x{h})", path=path)
+
+
 def _read(path: Path, flags: int) -> np.ndarray:
     path = Path(path)
     if not path.is_file():
         raise ImageReadError("image file not found", path=path)
     if path.stat().st_size == 0:
         raise ImageReadError("image file is empty", path=path)
+    _check_size(path)
     data = np.fromfile(path, dtype=np.uint8)
     img = cv2.imdecode(data, flags)
     if img is None:

@@ -40,3 +40,15 @@ def test_bad_images_fail_one_by_one(tiny_scene, tmp_path):
             assert r.status.startswith("failed: unreadable image") and why.split()[0] in r.status, r.status
             assert r.to_json()["t_err"] is None
     assert all(not r.status.startswith("failed: unreadable") for n, r in results.items() if n not in names)
+
+
+def test_huge_image_is_refused_from_its_header(tmp_path):
+    import pytest
+    from PIL import Image
+
+    from pixviz.images import MAX_PIXELS, ImageReadError, read_rgb
+
+    path = tmp_path / "huge.png"
+    Image.new("L", (12_000, MAX_PIXELS // 12_000 + 10)).save(path)  # tiny on disk, > MAX_PIXELS decoded
+    with pytest.raises(ImageReadError, match="too large"):
+        read_rgb(path)
