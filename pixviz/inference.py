@@ -19,6 +19,7 @@ import numpy as np
 import torch
 
 from pixviz.network import NetConfig, PixSelectNet
+from pixviz.prediction import Prediction
 
 _logger = logging.getLogger(__name__)
 
@@ -84,23 +85,6 @@ def cell_centers(h: int, w: int, stride: int, scale_xy: tuple[float, float] = (1
     u = (np.arange(w, dtype=np.float64) + 0.5) * stride / sx
     v = (np.arange(h, dtype=np.float64) + 0.5) * stride / sy
     return np.stack(np.meshgrid(u, v, indexing="xy"), axis=-1)
-
-
-@dataclass
-class Prediction:
-    """The network's outputs on one image.
-
-    Attributes:
-        heatmap_hw: Reliability in [0, 1], float32, at the output resolution.
-        coords_hw3: Scene coordinates (scene frame), float32.
-        uv_hw2: Original-image pixel (COLMAP convention, float64) of each output cell's centre.
-        network_ms: Wall time of the forward pass (with the transfer to and from the device).
-    """
-
-    heatmap_hw: np.ndarray
-    coords_hw3: np.ndarray
-    uv_hw2: np.ndarray
-    network_ms: float
 
 
 def resolve_device(device: str | torch.device = "auto") -> torch.device:

@@ -19,6 +19,7 @@ from pixviz.geometry import Pose, pose_error, unproject
 from pixviz.errors import PixvizError
 from pixviz.images import ImageReadError
 from pixviz.pnp import MIN_POINTS, PnPConfig, solve
+from pixviz.prediction import Prediction
 from pixviz.selection import SelectConfig, select
 
 _logger = logging.getLogger(__name__)
@@ -26,23 +27,6 @@ _logger = logging.getLogger(__name__)
 # Classes the paper expects PixSelect to avoid.
 UNRELIABLE_CLASSES = ("sky", "tree", "person", "car")
 DARK_LEVEL = 30  # max(R, G, B) below this counts as background (templeRing's black)
-
-
-@dataclass
-class Prediction:
-    """Network outputs for one image, at the output resolution (h, w).
-
-    Attributes:
-        heatmap_hw: Reliability in [0, 1].
-        coords_hw3: Scene coordinates (scene frame).
-        uv_hw2: Pixel coordinates in the original image (COLMAP convention) of each output cell's centre.
-        network_ms: Forward time.
-    """
-
-    heatmap_hw: np.ndarray
-    coords_hw3: np.ndarray
-    uv_hw2: np.ndarray
-    network_ms: float = 0.0
 
 
 @dataclass
@@ -215,8 +199,7 @@ class Localizer:
         if name not in self._cache:
             from pixviz.inference import predict
 
-            p = predict(self.model, self.scene.load_rgb(name), device=self.device)
-            pred = Prediction(p.heatmap_hw, p.coords_hw3, p.uv_hw2, p.network_ms)
+            pred = predict(self.model, self.scene.load_rgb(name), device=self.device)
             if len(self._cache) >= self.cache_size:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[name] = pred

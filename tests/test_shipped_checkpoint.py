@@ -45,9 +45,6 @@ def test_shipped_checkpoint_localizes(tiny_scene):
     name = scene.test_names[0]
     pred = predict(model, scene.load_rgb(name))
     assert np.isfinite(pred.coords_hw3).all() and 0 <= pred.heatmap_hw.min() and pred.heatmap_hw.max() <= 1
-    from pixviz.localizer import Prediction
-
-    p = Prediction(pred.heatmap_hw, pred.coords_hw3, pred.uv_hw2, pred.network_ms)
-    res = localize_prediction(p, scene.camera(name), SelectConfig(select="dense"), PnPConfig(), name=name)
+    res = localize_prediction(pred, scene.camera(name), SelectConfig(select="dense"), PnPConfig(), name=name)
     assert res.status == "ok" or res.status.startswith("failed: ")
     assert res.n_keypoints == pred.heatmap_hw.size
