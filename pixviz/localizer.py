@@ -143,6 +143,15 @@ def diagnose(uv_N2: np.ndarray, xyz_N3: np.ndarray, inliers_N: np.ndarray, camer
     return out
 
 
+def failed_result(name: str, sel: SelectConfig, pnp: PnPConfig, reason: str, *,
+                  gt_pose: Pose | None = None) -> QueryResult:
+    """A result with no keypoints and no pose that carries ``reason`` (``status == "failed: REASON"``)."""
+    empty = np.zeros(0)
+    return QueryResult(name, f"failed: {reason}", None, gt_pose, float("inf"), float("inf"), empty.astype(int),
+                       np.zeros((0, 2)), np.zeros((0, 3)), empty, empty.astype(bool),
+                       {"network": 0.0, "select": 0.0, "pnp": 0.0, "total": 0.0}, sel, pnp)
+
+
 def localize_prediction(pred: Prediction, camera: pycolmap.Camera, sel: SelectConfig, pnp: PnPConfig, *,
                         name: str = "", gt: QueryGT | None = None) -> QueryResult:
     """Select keypoints on a prediction and estimate the pose; a failure is a result, never an exception."""
@@ -233,10 +242,7 @@ class Localizer:
             return self._failed(name, sel, pnp, f"{type(e).__name__}: {e}")
 
     def _failed(self, name: str, sel: SelectConfig, pnp: PnPConfig, reason: str) -> QueryResult:
-        empty = np.zeros(0)
-        return QueryResult(name, f"failed: {reason}", None, self.scene.pose(name), float("inf"), float("inf"),
-                           empty.astype(int), np.zeros((0, 2)), np.zeros((0, 3)), empty, empty.astype(bool),
-                           {"network": 0.0, "select": 0.0, "pnp": 0.0, "total": 0.0}, sel, pnp)
+        return failed_result(name, sel, pnp, reason, gt_pose=self.scene.pose(name))
 
     @property
     def sift(self):

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pixviz.localizer import Localizer, QueryResult
+from pixviz.localizer import failed_result as localizer_failed_result
 from pixviz.pnp import BACKENDS, PnPConfig
 from pixviz.selection import STRATEGIES, SelectConfig
 
@@ -65,14 +66,11 @@ def validate(settings: Settings) -> str | None:
 
 def failed_result(loc: Localizer, name: str, settings: Settings, reason: str) -> QueryResult:
     """A failed result carrying ``reason`` (for invalid settings or errors outside the localizer)."""
-    empty = np.zeros(0)
     try:
         gt = loc.scene.pose(name)
     except Exception:  # noqa: BLE001 - an unknown name is itself the reason
         gt = None
-    return QueryResult(name, f"failed: {reason}", None, gt, float("inf"), float("inf"), empty.astype(int),
-                       np.zeros((0, 2)), np.zeros((0, 3)), empty, empty.astype(bool),
-                       {"network": 0.0, "select": 0.0, "pnp": 0.0, "total": 0.0}, settings.select, settings.pnp)
+    return localizer_failed_result(name, settings.select, settings.pnp, reason, gt_pose=gt)
 
 
 class Engine:
