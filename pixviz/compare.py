@@ -63,8 +63,13 @@ def format_table(result: dict[str, Any]) -> str:
     strategies = result["strategies"]
     first = next(iter(strategies.values()))
     rel = "recall_relative" in first
+    # Where the selected keypoints fall: semantic classes (synthetic) or else near-black pixels (templeRing).
+    share_key, share_col = (("median_share_unreliable", "bad-class kps") if "median_share_unreliable" in first
+                            else ("median_share_dark", "dark kps") if "median_share_dark" in first
+                            else ("median_share_unreliable", "bad-class kps"))
+    err3d = "median_3d_err" in first
     header = ["strategy", "median t", "median R", *first["recall"].keys(), *(["t/extent", "1pct_5deg"] if rel else []),
-              "kps", "inl.ratio", "PnP ms", "bad-class kps"]
+              "kps", "inl.ratio", "PnP ms", *(["kp 3D err"] if err3d else []), share_col]
     lines = []
     for name, s in strategies.items():
         t = s["median_t_err"]
@@ -72,9 +77,11 @@ def format_table(result: dict[str, Any]) -> str:
                *(f"{100 * v:.0f}%" for v in s["recall"].values())]
         if rel:
             row += [f"{s['median_t_err_pct_extent']:.2f}%", f"{100 * s['recall_relative']['1pct_5deg']:.0f}%"]
-        share = s.get("median_share_unreliable")
-        row += [f"{s['median_n_keypoints']:.0f}", f"{s['median_inlier_ratio']:.2f}", f"{s['median_pnp_ms']:.2f}",
-                "-" if share is None else f"{100 * share:.1f}%"]
+        share = s.get(share_key)
+        row += [f"{s['median_n_keypoints']:.0f}", f"{s['median_inlier_ratio']:.2f}", f"{s['median_pnp_ms']:.2f}"]
+        if err3d:
+            row.append("-" if s.get("median_3d_err") is None else f"{s['median_3d_err']:.3g}")
+        row.append("-" if share is None else f"{100 * share:.1f}%")
         lines.append(row)
     widths = [max(len(str(x)) for x in col) for col in zip(header, *lines)]
     fmt = lambda r: "  ".join(str(x).rjust(w) if i else str(x).ljust(w) for i, (x, w) in enumerate(zip(r, widths)))  # noqa: E731
@@ -88,4 +95,7 @@ def format_table(result: dict[str, Any]) -> str:
     if first.get("median_share_unreliable_image") is not None:
         out.append(f"(sky/tree/person/car cover {100 * first['median_share_unreliable_image']:.1f}% of the pixels "
                    f"of a median test image)")
+    elif first.get("median_share_dark_image") is not None:
+        out.append(f"(near-black pixels, max(R, G, B) < 30, cover {100 * first['median_share_dark_image']:.1f}% of a "
+                   f"median test image)")
     return "\n".join(out)

@@ -105,6 +105,25 @@ def test_eval_counts_failures_as_infinite():
     assert summarize(_rows()[2:])["median_t_err"] == float("inf")
 
 
+def test_compare_table_names_where_keypoints_fall():
+    from pixviz.compare import format_table
+
+    def table(**extra):
+        rows = [{**r, **extra} for r in _rows()]
+        strategies = {"pixselect": {**summarize(rows), "median_pnp_ms": 2.0}}
+        return format_table({"scene": "s", "n_test": 3, "strategies": strategies}).splitlines()
+
+    # real images (no semantics): the share on near-black pixels, against the image's
+    dark = table(share_dark=0.1, share_dark_image=0.6)
+    assert dark[1].split()[-1] == "kps" and "dark" in dark[1] and dark[3].split()[-1] == "10.0%"
+    assert "60.0%" in dark[-1]
+    # synthetic: the share on sky/tree/person/car and the keypoints' 3D error against GT depth
+    sem = table(share_unreliable=0.05, share_unreliable_image=0.3, share_dark=0.0, share_dark_image=0.0,
+                median_3d_err=0.25)
+    assert "bad-class" in sem[1] and "kp 3D err" in sem[1]
+    assert sem[3].split()[-2:] == ["0.25", "5.0%"] and "30.0%" in sem[-1]
+
+
 def test_results_round_trip_and_cli_eval(tmp_path):
     write_results(tmp_path, _rows())
     assert read_results(tmp_path) == _rows()
