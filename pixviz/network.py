@@ -160,7 +160,9 @@ class _Branch(nn.Module):
         x = feats["conv6b"]
         for level, up, icv in zip(self.levels, self.upconv, self.iconv):
             x = icv(torch.cat([up(x), feats[_SKIP_AT_LEVEL[level]]], dim=1))
-        return self.final(x)
+        # The output layer in float32 even under bf16 autocast: coordinates need more than bf16's 3 digits.
+        with torch.autocast(x.device.type, enabled=False):
+            return self.final(x.float())
 
 
 class PixSelectNet(nn.Module):

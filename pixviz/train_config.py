@@ -21,6 +21,9 @@ class TrainConfig:
     lr_schedule: Literal["constant", "cosine"] = "cosine"  # cosine: from lr to lr * lr_min_factor over both stages
     lr_min_factor: float = 0.05
     warmup: int = 50  # iterations of linear warm-up from lr / 10
+    # The heatmap branch starts learning in stage 2: give it a schedule of its own there (warm-up, cosine from lr)
+    # rather than the tail of the global one.
+    heatmap_lr_restart: bool = True
     weight_decay: float = 5e-4
     lambda_sim: float = 1.0
     lambda_rep: float = 0.1
@@ -42,6 +45,9 @@ class TrainConfig:
     device: Literal["auto", "cpu", "cuda"] = "auto"
     num_threads: int = 0  # torch threads per process; 0: the cores other processes leave free, re-checked
     channels_last: bool = False
+    # bf16 autocast (the output layers stay float32): about 2x faster on CPUs with AMX / AVX-512 BF16;
+    # auto: bf16 where the CPU or GPU computes it natively, else fp32.
+    precision: Literal["auto", "fp32", "bf16"] = "auto"
     checkpoint_every: int = 500  # iterations (and at least every checkpoint_seconds)
     checkpoint_seconds: float = 300.0
     log_every: int = 25  # iterations per point of the training curve

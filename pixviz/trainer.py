@@ -63,6 +63,26 @@ def learning_rate(conf: TrainConfig, iteration: int) -> float:
     return lr
 
 
+def heatmap_learning_rate(conf: TrainConfig, iteration: int) -> float:
+    """The heatmap branch's learning rate: the global one, or with ``heatmap_lr_restart`` a schedule of its own over
+    stage 2 (warm-up and cosine from ``lr``), since the branch starts learning only there."""
+    if not conf.heatmap_lr_restart or iteration <= conf.iters_3d:
+        return learning_rate(conf, iteration)
+    return learning_rate(dataclasses.replace(conf, iters_3d=0), iteration - conf.iters_3d)
+
+
+def use_bf16(conf: TrainConfig, device: torch.device) -> bool:
+    """Whether training runs under bf16 autocast (``precision``; ``auto``: where the hardware has bf16 units)."""
+    if conf.precision != "auto":
+        return conf.precision == "bf16"
+    if device.type == "cuda":
+        return torch.cuda.is_bf16_supported()
+    try:
+        return bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    except (AttributeError, RuntimeError):
+        return False
+
+
 def stage_of(conf: TrainConfig, iteration: int) -> Stage:
     return "3d" if iteration <= conf.iters_3d else "joint"
 
@@ -181,9 +201,13 @@ def _rerun_hook(scene: Scene, data: TrainingSet, out: Path) -> OnStep | None:
 
 # --- one step ---------------------------------------------------------------------------------------------------
 def compute_losses(model: torch.nn.Module, batch: Any, conf: TrainConfig, stage: Stage, *, stride: int,
-                   min_depth: float) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
-    """``(loss to minimize, {l_3d, l_rep, l_sim})`` for a batch; L_rep is reported (not trained) in stage 3d."""
-    heat_B1hw, coords_B3hw = model(batch.image_B3HW, with_heatmap=(stage == "joint"))
+                   min_depth: float, bf16: bool = False) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    """``(loss to minimize, {l_3d, l_rep, l_sim})`` for a batch; L_rep is reported (not trained) in stage 3d.
+
+    With ``bf16`` the network runs under bf16 autocast; its outputs and every loss are float32.
+    """
+    with torch.autocast(batch.image_B3HW.device.type, dtype=torch.bfloat16, enabled=bf16):
+        heat_B1hw, coords_B3hw = model(batch.image_B3HW, with_heatmap=(stage == "joint"))
     pred_xyz_BK3 = sample_at(coords_B3hw, batch.uv_BK2, stride)
     l_3d = coord_loss(pred_xyz_BK3, batch.xyz_BK3, batch.mask_BK)
     if stage == "3d":
@@ -288,12 +312,17 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
     model = PixSelectNet(net_conf, torch.as_tensor(mean), scale).to(device)
     if conf.channels_last:
         model = model.to(memory_format=torch.channels_last)
-    optimizer = torch.optim.Adam(model.parameters(), lr=conf.lr, betas=(0.9, 0.999), eps=1e-8,
-                                 weight_decay=conf.weight_decay)
+    heat_ids = {id(p) for p in model.heatmap_branch.parameters()}
+    groups = [{"params": [p for p in model.parameters() if id(p) not in heat_ids]},  # encoder + coordinates
+              {"params": list(model.heatmap_branch.parameters())}]
+    optimizer = torch.optim.Adam(groups, lr=conf.lr, betas=(0.9, 0.999), eps=1e-8, weight_decay=conf.weight_decay)
     start, history = 0, []
     if ck is not None:
         model.load_state_dict(ck["model"])
         if ck.get("optimizer") is not None:
+            if len(ck["optimizer"]["param_groups"]) != len(optimizer.param_groups):
+                raise PixvizError("the checkpoint's optimizer state is from an older pixviz (one parameter group): "
+                                  "it cannot be resumed; train anew", path=out)
             optimizer.load_state_dict(ck["optimizer"])
         start, history = int(ck["iteration"]), list(ck.get("history", []))
         if ctx.rank == 0:
@@ -326,6 +355,8 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
         return out
 
     stride = net_conf.output_stride
+    bf16 = use_bf16(conf, device)
+    _logger.info("training in %s", "bf16 autocast" if bf16 else "float32")
     model.train()
     stage: Stage | None = None
     wrapped: torch.nn.Module = model
@@ -346,10 +377,10 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
                 if n != torch.get_num_threads():
                     torch.set_num_threads(n)
             lr = learning_rate(conf, it)
-            for g in optimizer.param_groups:
-                g["lr"] = lr
+            optimizer.param_groups[0]["lr"] = lr
+            optimizer.param_groups[1]["lr"] = heatmap_learning_rate(conf, it)
             batch = prefetcher.get(it).to(device, channels_last=conf.channels_last)
-            loss, parts = compute_losses(wrapped, batch, conf, stage, stride=stride, min_depth=min_depth)
+            loss, parts = compute_losses(wrapped, batch, conf, stage, stride=stride, min_depth=min_depth, bf16=bf16)
             if not torch.isfinite(loss):
                 raise PixvizError(f"the loss became {loss.item()} at iteration {it}; try a lower --lr")
             optimizer.zero_grad(set_to_none=True)

@@ -289,3 +289,42 @@ def test_scene_coord_error_against_gt_depth(scene_dir, tmp_path):
     keep = px[:, 1] >= cam.height // 2
     gt = unproject(cam, scene.pose(name), px[keep] + 0.5, np.full(keep.sum(), 2.0))
     np.testing.assert_allclose(np.sort(ce.errors), np.sort(np.linalg.norm(gt, axis=1)), rtol=1e-6)
+
+
+def test_heatmap_branch_gets_its_own_schedule_in_stage_two():
+    from pixviz.trainer import heatmap_learning_rate, learning_rate
+
+    conf = dataclasses.replace(trainer.preset("cpu"), iters_3d=1000, iters_joint=500, lr=1e-3, warmup=50)
+    # stage 1: the heatmap branch is frozen; its rate follows the global schedule
+    assert heatmap_learning_rate(conf, 10) == learning_rate(conf, 10)
+    # stage 2 starts from the global tail for the rest of the network ...
+    assert learning_rate(conf, 1001) < 0.3 * conf.lr
+    # ... and with a fresh warm-up and cosine for the heatmap branch: up to lr, down to lr * lr_min_factor
+    assert heatmap_learning_rate(conf, 1001) == pytest.approx(0.1 * conf.lr)
+    assert heatmap_learning_rate(conf, 1051) == pytest.approx(conf.lr, rel=0.03)  # the cosine has begun
+    assert heatmap_learning_rate(conf, 1500) == pytest.approx(conf.lr * conf.lr_min_factor)
+    off = dataclasses.replace(conf, heatmap_lr_restart=False)
+    assert all(heatmap_learning_rate(off, i) == learning_rate(off, i) for i in (1, 999, 1001, 1500))
+
+
+def test_bf16_autocast_keeps_float32_outputs_and_agrees_with_fp32(scene_dir):
+    from pixviz.trainer import compute_losses, make_batch
+
+    data = TrainingSet(load_scene(scene_dir), CONFIGS["tiny"])
+    conf = tiny()
+    torch.manual_seed(0)
+    model = PixSelectNet(CONFIGS["tiny"], *map(torch.as_tensor, data.normalization()))
+    batch = make_batch(data, conf, 1, 0)
+    losses = {}
+    for bf16 in (False, True):
+        total, parts = compute_losses(model, batch, conf, "joint", stride=8, min_depth=0.1, bf16=bf16)
+        assert total.dtype == torch.float32 and all(v.dtype == torch.float32 for v in parts.values())
+        total.backward()
+        assert all(p.grad is not None and torch.isfinite(p.grad).all() for p in model.parameters())
+        model.zero_grad()
+        losses[bf16] = {k: float(v.detach()) for k, v in parts.items()}
+    for k, v in losses[False].items():
+        assert losses[True][k] == pytest.approx(v, rel=0.05), k
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        heat, coords = model(batch.image_B3HW)
+    assert heat.dtype == torch.float32 and coords.dtype == torch.float32  # the output layers stay float32
