@@ -14,8 +14,8 @@ class TrainConfig:
     """Training settings; :data:`TRAIN_PRESETS` holds one per network config."""
 
     config: Literal["tiny", "cpu", "paper"] = "cpu"  # the network config (pixviz.network.CONFIGS)
-    iters_3d: int = 2000  # stage 1: L_3D only
-    iters_joint: int = 1000  # stage 2: L_sim + L_rep + L_3D
+    iters_3d: int = 10000  # stage 1: L_3D only
+    iters_joint: int = 6000  # stage 2: L_sim + L_rep + L_3D
     batch_size: int = 4
     lr: float = 5e-4
     lr_schedule: Literal["constant", "cosine"] = "cosine"  # cosine: from lr to lr * lr_min_factor over both stages
@@ -71,8 +71,9 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(config="paper", iters_3d=400_000, iters_joint=200_000, batch_size=1, lr=1e-4,
                          lr_schedule="constant", warmup=0, sim_patch=8, rep_max_px=1000.0, rep_soft_px=100.0,
                          grad_clip=0.0, checkpoint_every=5000),
-    # Minutes on a laptop CPU: lr 5e-4 with warm-up and cosine decay, batch 4, gradient clipping (docs/training.md).
-    "cpu": TrainConfig(config="cpu", iters_3d=2000, iters_joint=1000, batch_size=4, lr=5e-4),
+    # Under an hour on a laptop CPU (bf16 where it has AMX / AVX-512 BF16): lr 5e-4 with warm-up and cosine decay,
+    # batch 4, gradient clipping (docs/training.md has the measurements).
+    "cpu": TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4),
     # Tests: a few hundred iterations on tiny images.
     "tiny": TrainConfig(config="tiny", iters_3d=150, iters_joint=150, batch_size=4, lr=5e-4, warmup=10,
                         lr_schedule="constant", log_every=10, max_keypoints=512),

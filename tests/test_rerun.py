@@ -36,10 +36,7 @@ pytestmark = pytest.mark.skipif(not TEMPLE.is_dir(), reason="shared data (temple
 N_POINTS = 400
 GREEN_RGBA = (GREEN[0] << 24) | (GREEN[1] << 16) | (GREEN[2] << 8) | 255
 RED_RGBA = (RED[0] << 24) | (RED[1] << 16) | (RED[2] << 8) | 255
-CHROMIUM = Path("/usr/bin/chromium")
-BROWSER_ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--disable-background-networking",
-                "--disable-component-update", "--disable-sync", "--no-first-run",
-                "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1, EXCLUDE localhost"]
+from pixviz.browser import BROWSER_ARGS, CHROMIUM  # noqa: E402
 
 
 @pytest.fixture(autouse=True, scope="module")

@@ -7,8 +7,6 @@ binds 127.0.0.1 on a free port and is stopped at the end of its test.
 from __future__ import annotations
 
 import os
-import shutil
-import socket
 import time
 import urllib.request
 from pathlib import Path
@@ -27,16 +25,8 @@ from pixviz.viewer.app import ViewerApp, is_loopback  # noqa: E402
 from pixviz.viewer.export import safe_export_dir  # noqa: E402
 from pixviz.viewer.oracle import OracleLocalizer, make_wall_scene  # noqa: E402
 
-CHROMIUM = "/usr/bin/chromium"
-BROWSER_ARGS = ["--no-sandbox", "--enable-unsafe-swiftshader", "--disable-background-networking",
-                "--disable-component-update", "--disable-sync", "--no-first-run",
-                "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1, EXCLUDE localhost"]
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from pixviz.browser import BROWSER_ARGS, CHROMIUM  # noqa: E402
+from pixviz.rerun_log.serve import free_port  # noqa: E402
 
 
 def http_ok(url: str) -> bool:
@@ -293,13 +283,13 @@ def _small_png(src: bytes, dst: Path, width: int = 1100) -> None:
 
 @pytest.mark.slow
 def test_browser_end_to_end(app, tmp_path):
-    if not shutil.which(CHROMIUM) and not os.path.exists(CHROMIUM):
+    if not CHROMIUM.is_file():
         pytest.skip(f"chromium not found at {CHROMIUM}")
     sync_api = pytest.importorskip("playwright.sync_api")
     app.compare.value = True
     assert app.wait_split(60)
     with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=BROWSER_ARGS)
+        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=BROWSER_ARGS)
         try:
             page = browser.new_page(viewport={"width": 1400, "height": 900})
             page.goto(app.url)

@@ -1,6 +1,6 @@
 """``pixviz train SCENE --out CKPT``: train the PixSelect network on a mapped scene.
 
-``--config`` picks a network and its training preset (``cpu``, the default: minutes on a laptop CPU; ``tiny``:
+``--config`` picks a network and its training preset (``cpu``, the default: under an hour on a laptop CPU; ``tiny``:
 tests; ``paper``: the paper's network and schedule, for a GPU); any other option overrides the preset.
 ``torchrun --nproc_per_node N -m pixviz train ...`` trains data-parallel on N processes.
 """
