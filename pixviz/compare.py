@@ -64,9 +64,8 @@ def format_table(result: dict[str, Any]) -> str:
     first = next(iter(strategies.values()))
     rel = "recall_relative" in first
     # Where the selected keypoints fall: semantic classes (synthetic) or else near-black pixels (templeRing).
-    share_key, share_col = (("median_share_unreliable", "bad-class kps") if "median_share_unreliable" in first
-                            else ("median_share_dark", "dark kps") if "median_share_dark" in first
-                            else ("median_share_unreliable", "bad-class kps"))
+    dark = "median_share_dark" in first and "median_share_unreliable" not in first
+    share_key, share_col = ("median_share_dark", "dark kps") if dark else ("median_share_unreliable", "bad-class kps")
     err3d = "median_3d_err" in first
     header = ["strategy", "median t", "median R", *first["recall"].keys(), *(["t/extent", "1pct_5deg"] if rel else []),
               "kps", "inl.ratio", "PnP ms", *(["kp 3D err"] if err3d else []), share_col]

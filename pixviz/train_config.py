@@ -45,7 +45,7 @@ class TrainConfig:
     device: Literal["auto", "cpu", "cuda"] = "auto"
     num_threads: int = 0  # torch threads per process; 0: the cores other processes leave free, re-checked
     channels_last: bool = False
-    # bf16 autocast (the output layers stay float32): about 2x faster on CPUs with AMX / AVX-512 BF16;
+    # bf16 autocast (the output layers stay float32): 1.2-1.9x faster per step here, a CPU with AMX / AVX-512 BF16;
     # auto: bf16 where the CPU or GPU computes it natively, else fp32.
     precision: Literal["auto", "fp32", "bf16"] = "auto"
     checkpoint_every: int = 500  # iterations (and at least every checkpoint_seconds)
