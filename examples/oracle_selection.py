@@ -12,8 +12,8 @@ import argparse
 import numpy as np
 
 from pixviz.checkpoint import load_checkpoint
-from pixviz.coord_eval import _visible_points
-from pixviz.geometry import pose_error, unproject
+from pixviz.coord_eval import cell_ground_truth, visible_points
+from pixviz.geometry import pose_error
 from pixviz.localizer import Localizer
 from pixviz.pnp import PnPConfig, solve
 from pixviz.scene import load_scene
@@ -34,13 +34,11 @@ def main() -> None:
         pred, gt, cam = loc.prediction(name), loc.ground_truth(name), scene.camera(name)
         uv = pred.uv_hw2.reshape(-1, 2).astype(np.float64)
         xyz = pred.coords_hw3.reshape(-1, 3).astype(np.float64)
+        err = np.linalg.norm(xyz - cell_ground_truth(scene, name, uv, gt.depth_HW), axis=1)
+        err[~np.isfinite(err)] = np.inf  # no depth (sky): never among the least-error cells
         H, W = gt.depth_HW.shape
-        d = gt.depth_HW[np.clip(uv[:, 1].astype(int), 0, H - 1), np.clip(uv[:, 0].astype(int), 0, W - 1)]
-        ok = np.isfinite(d) & (d > 0)
-        err = np.full(len(uv), np.inf)
-        err[ok] = np.linalg.norm(xyz[ok] - unproject(cam, gt.pose, uv[ok], d[ok].astype(np.float64)), axis=1)
         h, w = pred.heatmap_hw.shape
-        vis = _visible_points(scene, name, gt.depth_HW)
+        vis = visible_points(scene, name, gt.depth_HW)
         sfm = np.unique(np.floor(vis[:, 1] * h / H).astype(int) * w + np.floor(vis[:, 0] * w / W).astype(int))
         for key, cells in (("SfM cells", sfm), ("best 200", np.argsort(err)[:200]), ("dense", np.arange(len(uv)))):
             r = solve(uv[cells], xyz[cells], cam, PnPConfig())

@@ -61,7 +61,7 @@ def _read_coords(model: PixSelectNet, rgb: np.ndarray, uv_N2: np.ndarray, device
         return sample_at(coords, uv_in, model.conf.output_stride)[0].double().cpu().numpy()
 
 
-def _visible_points(scene: Scene, name: str, depth: np.ndarray, tolerance: float = 0.03) -> np.ndarray:
+def visible_points(scene: Scene, name: str, depth: np.ndarray, tolerance: float = 0.03) -> np.ndarray:
     """Pixels (N, 2) of the map's 3D points that image ``name`` sees, by its GT depth."""
     from pixviz.geometry import project
 
@@ -82,7 +82,7 @@ def _depth_errors(model: PixSelectNet, scene: Scene, name: str, device, where: s
     rgb = scene.load_rgb(name)
     H, W = depth.shape
     if where == "sfm":
-        uv = _visible_points(scene, name, depth)
+        uv = visible_points(scene, name, depth)
         if not len(uv):
             return np.zeros(0)
         # GT: the back-projection of the exact pixel position with the depth of the pixel containing it.
@@ -90,17 +90,26 @@ def _depth_errors(model: PixSelectNet, scene: Scene, name: str, device, where: s
         gt = unproject(scene.camera(name), scene.pose(name), uv, d)
         return np.linalg.norm(_read_coords(model, rgb, uv, device) - gt, axis=1)
     pred = predict(model, rgb, device=device)
-    uv = pred.uv_hw2.reshape(-1, 2)
-    col = np.clip(np.floor(uv[:, 0]).astype(int), 0, W - 1)
-    row = np.clip(np.floor(uv[:, 1]).astype(int), 0, H - 1)
+    gt = cell_ground_truth(scene, name, pred.uv_hw2.reshape(-1, 2), depth)
+    ok = np.isfinite(gt).all(axis=1)
+    return np.linalg.norm(pred.coords_hw3.reshape(-1, 3)[ok].astype(np.float64) - gt[ok], axis=1)
+
+
+def cell_ground_truth(scene: Scene, name: str, uv_N2: np.ndarray, depth: np.ndarray | None = None) -> np.ndarray:
+    """GT scene coordinates ``(N, 3)`` at original-image pixels ``uv_N2`` (e.g. output cell centres), from the GT
+    depth of the pixel holding each; NaN where there is no depth (sky)."""
+    depth = scene.depth(name) if depth is None else depth
+    H, W = depth.shape
+    col = np.clip(np.floor(uv_N2[:, 0]).astype(int), 0, W - 1)
+    row = np.clip(np.floor(uv_N2[:, 1]).astype(int), 0, H - 1)
     d = depth[row, col].astype(np.float64)
     ok = np.isfinite(d) & (d > 0)
-    if not ok.any():
-        return np.zeros(0)
-    # The depth is that of the pixel containing the cell centre: back-project that pixel's centre.
-    uv_px = np.stack([col + 0.5, row + 0.5], axis=1)[ok]
-    gt = unproject(scene.camera(name), scene.pose(name), uv_px, d[ok])
-    return np.linalg.norm(pred.coords_hw3.reshape(-1, 3)[ok].astype(np.float64) - gt, axis=1)
+    gt = np.full((len(uv_N2), 3), np.nan)
+    if ok.any():
+        # The depth is that of the pixel containing the position: back-project that pixel's centre.
+        uv_px = np.stack([col + 0.5, row + 0.5], axis=1)[ok]
+        gt[ok] = unproject(scene.camera(name), scene.pose(name), uv_px, d[ok])
+    return gt
 
 
 def _sfm_errors(model: PixSelectNet, scene: Scene, name: str, device) -> np.ndarray:

@@ -12,9 +12,9 @@ import pytest
 import torch
 
 from pixviz import trainer
-from pixviz.coord_eval import coord_errors
+from pixviz.coord_eval import cell_ground_truth, coord_errors
 from pixviz.dataset import TrainingSet
-from pixviz.geometry import project, unproject
+from pixviz.geometry import project
 from pixviz.localize import LocalizeConfig, open_localizer
 from pixviz.compare import run_compare
 from pixviz.localizer import QueryGT, localize_prediction
@@ -74,18 +74,14 @@ def test_training_targets_and_reprojection_loss_undo_the_distortion(pair):
         assert raw > 5 * rep, (raw, rep)
 
 
-def _oracle_prediction(scene, name, camera_for_depth):
-    """Exact scene coordinates at the cell centres of a stride-8 grid, from the GT depth."""
+def _oracle_prediction(scene, name):
+    """Exact scene coordinates at the cell centres of a stride-8 grid, from the GT depth (NaN on the sky)."""
     cam = scene.camera(name)
-    depth = scene.depth(name)
     h, w = cam.height // STRIDE, cam.width // STRIDE
     jj, ii = np.meshgrid(np.arange(w), np.arange(h))
     uv = np.stack([(jj + 0.5) * STRIDE, (ii + 0.5) * STRIDE], -1).reshape(-1, 2).astype(np.float64)
-    d = depth[(ii * STRIDE + STRIDE // 2).ravel(), (jj * STRIDE + STRIDE // 2).ravel()].astype(np.float64)
-    ok = np.isfinite(d) & (d > 0)
-    xyz = np.full((len(uv), 3), np.nan)
-    xyz[ok] = unproject(camera_for_depth, scene.pose(name), uv[ok], d[ok])
-    heat = ok.astype(np.float32).reshape(h, w)
+    xyz = cell_ground_truth(scene, name, uv)
+    heat = np.isfinite(xyz).all(axis=1).astype(np.float32).reshape(h, w)
     return Prediction(heat, xyz.reshape(h, w, 3).astype(np.float32), uv.reshape(h, w, 2))
 
 
@@ -97,7 +93,7 @@ def test_pnp_on_exact_coordinates_recovers_distorted_poses(pair):
     sel = SelectConfig(select="dense")
     errs, errs_pinhole = [], []
     for name in scene.test_names:
-        pred = _oracle_prediction(scene, name, scene.camera(name))
+        pred = _oracle_prediction(scene, name)
         gt_pose = scene.pose(name)
         res = localize_prediction(pred, scene.camera(name), sel, PnPConfig(), gt=QueryGT(pose=gt_pose))
         assert res.ok, res.status
