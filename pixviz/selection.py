@@ -28,7 +28,9 @@ class SelectConfig:
 
     select: Strategy = "pixselect"
     threshold: float = 0.5
-    nms: int = 2
+    # In output cells. 1 (a 3x3 window) suits the stride-8 `cpu` network, whose 240 x 320 input gives only 30 x 40
+    # cells: radius 2 there left <= ~50 maxima and 9-19 keypoints per image (README, "Localization").
+    nms: int = 1
     max_kps: int = 400
     high_threshold: float = 0.7
     low_score: float = 0.4

@@ -85,6 +85,19 @@ def _start(rng: np.random.Generator, yaw: float, near: np.ndarray | None = None)
     return p if _free(p, 1.0) else np.zeros(2)
 
 
+def _camera_pose(p: np.ndarray, yaw: float, height: float, target_h: float, pitch_noise: float, roll: float,
+                 bob: float) -> Pose:
+    """The phone at ground position ``p`` looking along ``yaw``, tilted up towards ``target_h`` on the facade."""
+    dist = _facade_distance(p, yaw)
+    pitch = np.clip(np.arctan2(target_h - height, dist), np.radians(-2), np.radians(12)) + pitch_noise
+    eye = np.array([p[0], p[1], height + bob])
+    fwd = np.array([np.cos(pitch) * np.cos(yaw), np.cos(pitch) * np.sin(yaw), np.sin(pitch)])
+    base = Pose.look_at(eye, eye + fwd)
+    c, s = np.cos(roll), np.sin(roll)
+    Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    return Pose.from_center(Rz @ base.R, eye)
+
+
 def walk(rng: np.random.Generator, n: int, step: float, eye_height: float, start: np.ndarray,
          yaw_centre: float) -> list[Pose]:
     """One walking sequence of ``n`` poses from ``start``; the view sweeps steadily through ``yaw_centre``."""
@@ -112,15 +125,8 @@ def walk(rng: np.random.Generator, n: int, step: float, eye_height: float, start
             if _facade_distance(p, yaw) > 45.0:  # the view swept into a gap between buildings: sweep back
                 rate = -rate
                 yaw += 2 * rate
-        y = yaw + yaw_noise[k]
-        dist = _facade_distance(p, y)
-        pitch = np.clip(np.arctan2(target_h - height, dist), np.radians(-2), np.radians(12)) + pitch_noise[k]
-        eye = np.array([p[0], p[1], height + 0.025 * np.sin(phase + k * step / 0.7 * np.pi)])
-        fwd = np.array([np.cos(pitch) * np.cos(y), np.cos(pitch) * np.sin(y), np.sin(pitch)])
-        base = Pose.look_at(eye, eye + fwd)
-        c, s = np.cos(roll[k]), np.sin(roll[k])
-        Rz = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-        poses.append(Pose.from_center(Rz @ base.R, eye))
+        poses.append(_camera_pose(p, yaw + yaw_noise[k], height, target_h, pitch_noise[k], roll[k],
+                                  0.025 * np.sin(phase + k * step / 0.7 * np.pi)))
     return poses
 
 
@@ -128,13 +134,45 @@ def _yaw(pose: Pose) -> float:
     return float(np.arctan2(pose.R[2, 1], pose.R[2, 0]))
 
 
+def follow(rng: np.random.Generator, ref: list[Pose], n: int, step: float, eye_height: float,
+           offset: float) -> list[Pose]:
+    """Another walk along a stretch of the walk ``ref`` (Cambridge Landmarks style: the same street on another
+    day): ``n`` poses from a random stretch of it, at a random fraction of a step, up to ``offset`` metres to the
+    side (a smooth drift), looking about the same way (+-10 deg drift) with its own pitch, roll and bob."""
+    centres = np.array([q.center[:2] for q in ref])
+    yaws = np.unwrap([_yaw(q) for q in ref])
+    start = rng.integers(0, max(1, len(ref) - n)) + rng.uniform(0, 1)
+    along = np.clip(start + np.arange(n) * rng.uniform(0.8, 1.2), 0, len(ref) - 1)
+    side = rng.choice([-1, 1]) * rng.uniform(0.3, 0.7) * offset + _smooth_noise(rng, n, 0.3 * offset, 0.9)
+    yaw_noise = _smooth_noise(rng, n, np.radians(10), 0.9)
+    pitch_noise = _smooth_noise(rng, n, np.radians(1.5))
+    roll = _smooth_noise(rng, n, np.radians(1.5))
+    target_h = rng.uniform(2.5, 5.0)
+    height = eye_height + rng.normal(0, 0.04)
+    phase = rng.uniform(0, 2 * np.pi)
+    poses = []
+    for k, a in enumerate(along):
+        i = min(int(a), len(ref) - 2)
+        c = centres[i] + (a - i) * (centres[i + 1] - centres[i])
+        tangent = centres[i + 1] - centres[i]
+        normal = np.array([-tangent[1], tangent[0]]) / max(np.linalg.norm(tangent), 1e-9)
+        for shrink in (1.0, 0.5, 0.0):  # keep off lawns and trunks: come back towards the reference path
+            p = c + shrink * np.clip(side[k], -offset, offset) * normal
+            if _free(p, 0.5):
+                break
+        yaw = yaws[i] + (a - i) * (yaws[i + 1] - yaws[i]) + yaw_noise[k]
+        poses.append(_camera_pose(p, yaw, height, target_h, pitch_noise[k], roll[k],
+                                  0.025 * np.sin(phase + k * step / 0.7 * np.pi)))
+    return poses
+
+
 def sequences(conf: SynthConfig) -> list[Sequence]:
     """Train sequences ``seq1..seqK``, then test sequences ``seqK+1..``.
 
     The train walks look all around the square (sequence k centred near the view direction 2 pi k / K, the
-    whole pattern turned a little per seed); test walk j starts a few metres from the middle of train walk
-    j mod K, looking about the same way, and then goes its own way: the test views are covered by train views
-    without repeating them.
+    whole pattern turned a little per seed). Test walk j re-walks a stretch of train walk j mod K a little to the
+    side (``test_walks="follow"``), or starts a few metres from its middle and goes its own way (``"free"``): the
+    test views are near train views without repeating them.
     """
     out = []
     K = conf.n_train_seqs
@@ -146,8 +184,12 @@ def sequences(conf: SynthConfig) -> list[Sequence]:
         out.append(Sequence(f"seq{k + 1}", "train", poses))
     for j in range(conf.n_test_seqs):
         rng = np.random.default_rng([conf.seed, 3, K + j + 1])
-        ref = out[j % K].poses[len(out[j % K].poses) // 2]
-        yaw = _yaw(ref) + rng.uniform(-0.25, 0.25)
-        poses = walk(rng, conf.test_per_seq, conf.step, conf.eye_height, _start(rng, yaw, ref.center[:2]), yaw)
+        ref_walk = out[j % K].poses
+        if conf.test_walks == "follow":
+            poses = follow(rng, ref_walk, conf.test_per_seq, conf.step, conf.eye_height, conf.test_offset)
+        else:
+            ref = ref_walk[len(ref_walk) // 2]
+            yaw = _yaw(ref) + rng.uniform(-0.25, 0.25)
+            poses = walk(rng, conf.test_per_seq, conf.step, conf.eye_height, _start(rng, yaw, ref.center[:2]), yaw)
         out.append(Sequence(f"seq{K + j + 1}", "test", poses))
     return out

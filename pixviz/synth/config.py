@@ -24,6 +24,12 @@ class SynthConfig:
     train_per_seq: int = 50
     n_test_seqs: int = 4
     test_per_seq: int = 25
+    # How a test walk relates to the train walks: "follow" re-walks a stretch of train walk j (Cambridge Landmarks
+    # style: the same street, another day), up to ``test_offset`` metres to the side, looking about the same way;
+    # "free" starts near the middle of train walk j and goes its own way (views up to ~10 m from any train view,
+    # beyond what a scene-coordinate regressor trained on CPU interpolates: see docs/training.md).
+    test_walks: Literal["follow", "free"] = "follow"
+    test_offset: float = 3.0
     # Distance walked between frames (metres) and the camera height of the walker.
     step: float = 0.8
     eye_height: float = 1.6
