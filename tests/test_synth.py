@@ -256,3 +256,36 @@ def test_a_failing_run_leaves_the_old_scene_alone(tmp_path, monkeypatch):
         generate.main(SynthConfig(**{**MICRO.__dict__, "seed": 5}), out, overwrite=True)
     assert _files(out) == before
     assert [p.name for p in tmp_path.iterdir()] == ["scene"]
+
+
+def _nearest_train_view(seqs) -> tuple[np.ndarray, np.ndarray]:
+    """Per test pose: distance to the nearest train camera centre, and the view angle to the train view nearest
+    in (distance + 0.1 m per degree)."""
+    train = [p for s in seqs if s.split == "train" for p in s.poses]
+    C = np.array([p.center for p in train])
+    F = np.array([p.R[2] for p in train])
+    dist, angle = [], []
+    for p in (p for s in seqs if s.split == "test" for p in s.poses):
+        d = np.linalg.norm(C - p.center, axis=1)
+        a = np.degrees(np.arccos(np.clip(F @ p.R[2], -1, 1)))
+        k = np.argmin(d + 0.1 * a)
+        dist.append(d.min())
+        angle.append(a[k])
+    return np.array(dist), np.array(angle)
+
+
+def test_test_walks_follow_the_train_walks_without_repeating_them():
+    """'follow' (the default) re-walks train walks a little aside, like Cambridge Landmarks' test sequences;
+    'free' wanders off (the old default, whose views a small network could not localize)."""
+    from pixviz.synth.cameras import sequences
+
+    conf = preset("default")
+    assert conf.test_walks == "follow"
+    seqs = sequences(conf)
+    assert [len(s.poses) for s in seqs if s.split == "test"] == [conf.test_per_seq] * conf.n_test_seqs
+    dist, angle = _nearest_train_view(seqs)
+    assert dist.max() <= conf.test_offset + conf.step  # never further aside than the offset (+ one step)
+    assert dist.min() > 0.01 and np.median(dist) > 0.2  # and never on a train pose
+    assert np.median(angle) < 15
+    free_dist, free_angle = _nearest_train_view(sequences(preset("default", test_walks="free")))
+    assert np.median(free_dist + 0.1 * free_angle) > 2 * np.median(dist + 0.1 * angle)
