@@ -20,6 +20,31 @@ from pixviz.mapping import DATABASE_NAME
 from pixviz.selection import HEATMAP_STRATEGIES
 
 DEFAULT_SETS = ",".join(HEATMAP_STRATEGIES) + "[,sift when the scene has a mapping database]"
+# The paper's orderings, as (a, b): "a localizes at least as accurately as b" (SPEC.md, the method).
+CLAIMS: tuple[tuple[str, str], ...] = (("high", "low"), ("pixselect", "dense"))
+
+
+def paired_claim(t_a: np.ndarray, t_b: np.ndarray, *, resamples: int = 2000, seed: int = 0) -> dict[str, Any]:
+    """Compare two strategies' translation errors on the same queries (paired: index k is one query for both).
+
+    Returns:
+        ``median_a``, ``median_b``, ``share_a_better`` (queries where a's error is smaller; ties count half), and
+        ``diff_ci95``: a paired-bootstrap 95% interval of ``median(t_a) - median(t_b)`` over the queries;
+        ``verdict`` is ``"a better"`` or ``"b better"`` when that interval excludes 0, else ``"no difference"``
+        (``"undetermined"`` when failures make the medians infinite).
+    """
+    t_a, t_b = np.asarray(t_a, float), np.asarray(t_b, float)
+    if t_a.shape != t_b.shape or t_a.ndim != 1 or not len(t_a):
+        raise ValueError("paired_claim needs two equally long, non-empty error lists")
+    idx = np.random.default_rng(seed).integers(0, len(t_a), size=(resamples, len(t_a)))
+    with np.errstate(invalid="ignore"):
+        diffs = np.median(t_a[idx], axis=1) - np.median(t_b[idx], axis=1)
+        lo, hi = np.percentile(diffs, [2.5, 97.5]) if np.isfinite(diffs).all() else (np.nan, np.nan)
+    wins = np.mean((t_a < t_b) + 0.5 * (t_a == t_b))
+    verdict = ("undetermined" if not np.isfinite([lo, hi]).all() else
+               "a better" if hi < 0 else "b better" if lo > 0 else "no difference")
+    return {"median_a": float(np.median(t_a)), "median_b": float(np.median(t_b)), "share_a_better": float(wins),
+            "diff_ci95": [float(lo), float(hi)], "verdict": verdict}
 
 
 def default_sets(scene) -> list[str]:
@@ -44,6 +69,7 @@ def run_compare(loc, conf: LocalizeConfig, ckpt: Path, *, sets: list[str] | None
     scene = loc.scene
     sets = sets or default_sets(scene)
     table: dict[str, Any] = {}
+    t_err: dict[str, np.ndarray] = {}
     for name in sets:
         sel = dataclasses.replace(conf.select, select=name)
         results = localize_all(loc, scene.test_names, sel, conf.pnp, desc=f"compare: {name}")
@@ -51,12 +77,15 @@ def run_compare(loc, conf: LocalizeConfig, ckpt: Path, *, sets: list[str] | None
         if out is not None:
             write_results(Path(out) / name, rows)
         table[name] = summarize(rows)
+        t_err[name] = np.array([r["t_err"] if r["status"] == "ok" else np.inf for r in rows], float)
         table[name]["median_pnp_ms"] = float(np.median([r.timings["pnp"] for r in results]))
     memory = {"checkpoint_mb": Path(ckpt).stat().st_size / 1e6}
     if "sift" in sets:
         memory["sift_descriptors_mb"] = loc.sift.map.nbytes_uint8 / 1e6
         memory["n_descriptors"] = int(len(loc.sift.map.point_ids_M))
-    return {"scene": str(scene.root), "n_test": len(scene.test_names), "strategies": table, "memory": memory}
+    claims = [{"a": a, "b": b, **paired_claim(t_err[a], t_err[b])} for a, b in CLAIMS if a in t_err and b in t_err]
+    return {"scene": str(scene.root), "n_test": len(scene.test_names), "strategies": table, "claims": claims,
+            "memory": memory}
 
 
 def format_table(result: dict[str, Any]) -> str:
@@ -91,6 +120,12 @@ def format_table(result: dict[str, Any]) -> str:
         out.append(f"memory: network checkpoint {mem['checkpoint_mb']:.2f} MB"
                    + (f"; SIFT map {mem['sift_descriptors_mb']:.2f} MB ({mem['n_descriptors']} descriptors, uint8)"
                       if "sift_descriptors_mb" in mem else ""))
+    for c in result.get("claims", []):
+        lo, hi = c["diff_ci95"]
+        said = {"a better": f"{c['a']} better", "b better": f"{c['b']} better"}.get(c["verdict"], c["verdict"])
+        out.append(f"{c['a']} vs {c['b']}: median t {c['median_a']:.4g} vs {c['median_b']:.4g}, {c['a']} better on "
+                   f"{100 * c['share_a_better']:.0f}% of the queries, difference of medians 95% CI [{lo:.3g}, {hi:.3g}]"
+                   f" (paired bootstrap): {said}")
     if first.get("median_share_unreliable_image") is not None:
         out.append(f"(sky/tree/person/car cover {100 * first['median_share_unreliable_image']:.1f}% of the pixels "
                    f"of a median test image)")

@@ -124,6 +124,27 @@ def test_compare_table_names_where_keypoints_fall():
     assert sem[3].split()[-2:] == ["0.25", "5.0%"] and "30.0%" in sem[-1]
 
 
+def test_paired_claim_tells_a_real_ordering_from_noise():
+    from pixviz.compare import format_table, paired_claim
+
+    rng = np.random.default_rng(1)
+    t_b = rng.lognormal(0.0, 1.0, 60)
+    better = paired_claim(0.5 * t_b, t_b)  # a halves every error
+    assert better["verdict"] == "a better" and better["share_a_better"] == 1.0
+    assert better["diff_ci95"][0] < better["median_a"] - better["median_b"] < better["diff_ci95"][1] < 0
+    noise = paired_claim(t_b * rng.lognormal(0.0, 0.3, 60), t_b)  # a differs by per-query noise only
+    assert noise["verdict"] == "no difference" and noise["diff_ci95"][0] < 0 < noise["diff_ci95"][1]
+    assert paired_claim(t_b, 0.5 * t_b)["verdict"] == "b better"
+    failed = np.full(60, np.inf)
+    assert paired_claim(t_b, failed)["verdict"] == "undetermined"
+    with pytest.raises(ValueError):
+        paired_claim(t_b, t_b[:10])
+    rows = _rows()
+    text = format_table({"scene": "s", "n_test": 3, "strategies": {"high": {**summarize(rows), "median_pnp_ms": 1.0}},
+                         "claims": [{"a": "high", "b": "low", **better}]})
+    assert text.splitlines()[-1].startswith("high vs low:") and text.endswith("high better")
+
+
 def test_results_round_trip_and_cli_eval(tmp_path):
     write_results(tmp_path, _rows())
     assert read_results(tmp_path) == _rows()
