@@ -32,15 +32,28 @@ def scene_dir(preset: Preset = "default", seed: int = 0) -> Path:
 
 def ensure_scene(preset: Preset = "default", seed: int = 0) -> Path:
     """The synthetic scene of ``preset``, generated (rendered and mapped) if it is not there yet."""
-    path = scene_dir(preset, seed)
-    if (path / "sparse" / "0").is_dir():
-        return path
+    import dataclasses
+    import json
+
     from pixviz.synth import generate
     from pixviz.synth.config import preset as synth_preset
 
-    print(f"demo: generating the {preset} synthetic scene in {path} (once)")
+    conf = synth_preset(preset, seed=seed)
+    path = scene_dir(preset, seed)
+    if (path / "sparse" / "0").is_dir():
+        try:
+            made_with = json.loads((path / generate.META_FILE).read_text())["config"]
+        except (OSError, ValueError, KeyError, TypeError):
+            made_with = {}
+        # A scene cached by an older pixviz (other test walks, say) would silently give other figures: remake it.
+        changed = sorted(k for k, v in dataclasses.asdict(conf).items() if made_with.get(k) != v)
+        if not changed:
+            return path
+        print(f"demo: the cached scene in {path} was made with other settings ({', '.join(changed)}); remaking it")
+    else:
+        print(f"demo: generating the {preset} synthetic scene in {path} (once)")
     path.parent.mkdir(parents=True, exist_ok=True)
-    return generate.main(synth_preset(preset, seed=seed), path, overwrite=path.exists())
+    return generate.main(conf, path, overwrite=path.exists())
 
 
 def _matches(ckpt: Path, scene) -> bool:

@@ -289,3 +289,24 @@ def test_test_walks_follow_the_train_walks_without_repeating_them():
     assert np.median(angle) < 15
     free_dist, free_angle = _nearest_train_view(sequences(preset("default", test_walks="free")))
     assert np.median(free_dist + 0.1 * free_angle) > 2 * np.median(dist + 0.1 * angle)
+
+
+def test_demo_scene_cache_is_reused_only_when_made_with_the_current_settings(tiny_scene, tmp_path, monkeypatch,
+                                                                               capsys):
+    import shutil
+
+    from pixviz import defaults
+
+    monkeypatch.setenv("PIXVIZ_HOME", str(tmp_path))
+    cached = defaults.scene_dir("tiny", 0)
+    shutil.copytree(tiny_scene, cached, symlinks=True)
+    calls = []
+    monkeypatch.setattr(generate, "main", lambda conf, out, overwrite=False: calls.append((conf, out, overwrite)) or out)
+    assert defaults.ensure_scene("tiny") == cached and calls == []  # the tiny scene's settings: reused
+    meta = json.loads((cached / generate.META_FILE).read_text())
+    del meta["config"]["test_walks"]  # as an older pixviz wrote it
+    meta["config"]["test_offset"] = 1.0
+    (cached / generate.META_FILE).write_text(json.dumps(meta))
+    assert defaults.ensure_scene("tiny") == cached
+    assert calls == [(preset("tiny", seed=0), cached, True)]
+    assert "other settings (test_offset, test_walks)" in capsys.readouterr().out
