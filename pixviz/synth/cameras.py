@@ -98,6 +98,13 @@ def _camera_pose(p: np.ndarray, yaw: float, height: float, target_h: float, pitc
     return Pose.from_center(Rz @ base.R, eye)
 
 
+def _gait(rng: np.random.Generator, n: int, eye_height: float) -> tuple[np.ndarray, np.ndarray, float, float, float]:
+    """A walker's own sway: pitch and roll noise, the height looked at, eye height, and the phase of the bob."""
+    pitch_noise = _smooth_noise(rng, n, np.radians(1.5))
+    roll = _smooth_noise(rng, n, np.radians(1.5))
+    return pitch_noise, roll, rng.uniform(2.5, 5.0), eye_height + rng.normal(0, 0.04), rng.uniform(0, 2 * np.pi)
+
+
 def walk(rng: np.random.Generator, n: int, step: float, eye_height: float, start: np.ndarray,
          yaw_centre: float) -> list[Pose]:
     """One walking sequence of ``n`` poses from ``start``; the view sweeps steadily through ``yaw_centre``."""
@@ -106,11 +113,7 @@ def walk(rng: np.random.Generator, n: int, step: float, eye_height: float, start
     rate = rng.choice([-1, 1]) * rng.uniform(0.015, 0.05) * step
     yaw = yaw_centre - rate * (n - 1) / 2
     yaw_noise = _smooth_noise(rng, n, 0.1)
-    pitch_noise = _smooth_noise(rng, n, np.radians(1.5))
-    roll = _smooth_noise(rng, n, np.radians(1.5))
-    target_h = rng.uniform(2.5, 5.0)
-    height = eye_height + rng.normal(0, 0.04)
-    phase = rng.uniform(0, 2 * np.pi)
+    pitch_noise, roll, target_h, height, phase = _gait(rng, n, eye_height)
     poses = []
     for k in range(n):
         if k:
@@ -145,11 +148,7 @@ def follow(rng: np.random.Generator, ref: list[Pose], n: int, step: float, eye_h
     along = np.clip(start + np.arange(n) * rng.uniform(0.8, 1.2), 0, len(ref) - 1)
     side = rng.choice([-1, 1]) * rng.uniform(0.3, 0.7) * offset + _smooth_noise(rng, n, 0.3 * offset, 0.9)
     yaw_noise = _smooth_noise(rng, n, np.radians(10), 0.9)
-    pitch_noise = _smooth_noise(rng, n, np.radians(1.5))
-    roll = _smooth_noise(rng, n, np.radians(1.5))
-    target_h = rng.uniform(2.5, 5.0)
-    height = eye_height + rng.normal(0, 0.04)
-    phase = rng.uniform(0, 2 * np.pi)
+    pitch_noise, roll, target_h, height, phase = _gait(rng, n, eye_height)
     poses = []
     for k, a in enumerate(along):
         i = min(int(a), len(ref) - 2)
