@@ -328,3 +328,15 @@ def test_bf16_autocast_keeps_float32_outputs_and_agrees_with_fp32(scene_dir):
     with torch.autocast("cpu", dtype=torch.bfloat16):
         heat, coords = model(batch.image_B3HW)
     assert heat.dtype == torch.float32 and coords.dtype == torch.float32  # the output layers stay float32
+
+
+@pytest.mark.parametrize("avx512_bf16, amx, expected", [(False, False, False), (True, False, True), (False, True, True)])
+def test_auto_precision_takes_bf16_only_with_native_bf16_instructions(monkeypatch, avx512_bf16, amx, expected):
+    # oneDNN reports bf16 support on plain AVX-512 too, where it is emulated and slower than float32.
+    monkeypatch.setattr(torch.ops.mkldnn, "_is_mkldnn_bf16_supported", lambda: True)
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+    cpu = torch.device("cpu")
+    assert trainer.use_bf16(trainer.preset("cpu"), cpu) is expected
+    assert trainer.use_bf16(dataclasses.replace(trainer.preset("cpu"), precision="bf16"), cpu) is True
+    assert trainer.use_bf16(dataclasses.replace(trainer.preset("cpu"), precision="fp32"), cpu) is False
