@@ -15,3 +15,17 @@ def tiny_scene(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     out = tmp_path_factory.mktemp("synth") / "tiny"
     return generate.main(preset("tiny", seed=0), out)
+
+
+@pytest.fixture(scope="session")
+def tiny_ckpt(tiny_scene: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An untrained ``tiny`` network saved for the tiny scene: for the commands' paths, not their accuracy."""
+    import numpy as np
+
+    from pixviz.checkpoint import save_checkpoint
+    from pixviz.network import build_model
+    from pixviz.scene import load_scene
+
+    model = build_model("tiny", np.zeros(3), 1.0)
+    fingerprint = load_scene(tiny_scene).fingerprint()
+    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, scene_fingerprint=fingerprint)

@@ -7,21 +7,7 @@ import re
 import subprocess
 import sys
 
-import numpy as np
-import pytest
-
 from tests.helpers import ROOT
-
-
-@pytest.fixture(scope="module")
-def tiny_ckpt(tiny_scene, tmp_path_factory):
-    from pixviz.checkpoint import save_checkpoint
-    from pixviz.network import build_model
-    from pixviz.scene import load_scene
-
-    scene = load_scene(tiny_scene)
-    model = build_model("tiny", np.zeros(3), 1.0)
-    return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, scene_fingerprint=scene.fingerprint())
 
 
 def _run(script: str, *args) -> str:

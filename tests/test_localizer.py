@@ -181,3 +181,15 @@ def test_interrupted_results_write_keeps_the_old_files(tmp_path, monkeypatch):
         write_results(tmp_path, _rows()[:1])
     monkeypatch.setattr(os, "replace", real_replace)
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # old files whole, no temp left
+
+
+def test_cli_compare_json_has_a_row_per_strategy_and_the_paired_claims(tiny_scene, tiny_ckpt):
+    out = json.loads(run_cli("compare", tiny_scene, tiny_ckpt, "--sets", "pixselect,high,low,dense", "--threshold",
+                             "0", "--json", check=True).stdout)
+    assert list(out["strategies"]) == ["pixselect", "high", "low", "dense"] and out["n_test"] == 12
+    assert [(c["a"], c["b"]) for c in out["claims"]] == [("high", "low"), ("pixselect", "dense")]
+    for c in out["claims"]:
+        assert c["verdict"] in ("a better", "b better", "no difference", "undetermined")
+        assert c["median_a"] == out["strategies"][c["a"]]["median_t_err"]
+    table = run_cli("compare", tiny_scene, tiny_ckpt, "--sets", "pixselect,dense", check=True).stdout
+    assert "pixselect vs dense: median t" in table and "high vs low" not in table  # only the pairs compared
