@@ -12,7 +12,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from pixviz.browser import BROWSER_ARGS, CHROMIUM
+from pixviz.browser import BROWSER_ARGS, CHROMIUM, screenshot
 from pixviz.rerun_log.serve import free_port
 
 
@@ -54,7 +54,7 @@ def main() -> None:
                 if close.count():
                     close.first.click()
                     time.sleep(0.3)
-                shot = page.screenshot()
+                shot = screenshot(page)
                 browser.close()
         finally:
             app.stop()

@@ -36,7 +36,7 @@ pytestmark = pytest.mark.skipif(not TEMPLE.is_dir(), reason="shared data (temple
 N_POINTS = 400
 GREEN_RGBA = (GREEN[0] << 24) | (GREEN[1] << 16) | (GREEN[2] << 8) | 255
 RED_RGBA = (RED[0] << 24) | (RED[1] << 16) | (RED[2] << 8) | 255
-from pixviz.browser import BROWSER_ARGS, CHROMIUM  # noqa: E402
+from pixviz.browser import BROWSER_ARGS, CHROMIUM, screenshot  # noqa: E402
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -334,11 +334,11 @@ def _wait_until_drawn(sync_api, url: str, shot: Path, timeout: float = 300) -> t
             page.wait_for_selector("canvas", state="visible", timeout=180_000)
             deadline, ok, why, png = time.monotonic() + timeout, False, "no screenshot", b""
             while time.monotonic() < deadline:
-                png = page.screenshot()
+                png = screenshot(page)
                 ok, why = _scene_is_drawn(png)
                 if ok:
                     time.sleep(5)  # images decode asynchronously: let them land, then keep the final frame
-                    png = page.screenshot()
+                    png = screenshot(page)
                     ok, why = _scene_is_drawn(png)
                     if ok:
                         break

@@ -25,7 +25,7 @@ from pixviz.viewer.app import ViewerApp, is_loopback  # noqa: E402
 from pixviz.viewer.export import safe_export_dir  # noqa: E402
 from pixviz.viewer.oracle import OracleLocalizer, make_wall_scene  # noqa: E402
 
-from pixviz.browser import BROWSER_ARGS, CHROMIUM  # noqa: E402
+from pixviz.browser import BROWSER_ARGS, CHROMIUM, screenshot  # noqa: E402
 from pixviz.rerun_log.serve import free_port  # noqa: E402
 
 
@@ -313,13 +313,13 @@ def test_browser_end_to_end(app, tmp_path):
             time.sleep(1.5)  # let the software renderer draw the new frustum
             # the 3D canvas is drawn: many colours, not one flat background
             canvas = page.locator("canvas").first
-            std, n_colors = _canvas_stats(canvas.screenshot())
+            std, n_colors = _canvas_stats(screenshot(page, element=canvas))
             assert std > 10 and n_colors > 20, (std, n_colors)
             close = page.locator("button.mantine-Notification-closeButton")
             if close.count():
                 close.first.click()
                 time.sleep(0.3)
-            shot = page.screenshot()
+            shot = screenshot(page)
             (tmp_path / "viewer.png").write_bytes(shot)
             if os.environ.get("PIXVIZ_WRITE_SCREENSHOT"):
                 (ROOT / "docs").mkdir(exist_ok=True)
