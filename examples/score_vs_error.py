@@ -34,6 +34,7 @@ def main() -> None:
     rho, err_high, err_low, dist = [], [], [], []
     band_err: list[list[np.ndarray]] = [[] for _ in BANDS[1:]]
     names = scene.test_names[::args.every]
+    upper = np.r_[BANDS[1:-1], np.inf]  # band upper edges; the last band holds score 1.0
     for name in names:
         pred, gt = loc.prediction(name), loc.ground_truth(name)
         w = pred.heatmap_hw.shape[1]
@@ -52,7 +53,6 @@ def main() -> None:
             (r_hi, c_hi), (r_lo, c_lo) = np.divmod(high, w), np.divmod(low, w)
             cheb = np.maximum(np.abs(r_lo[:, None] - r_hi[None]), np.abs(c_lo[:, None] - c_hi[None]))
             dist.append(np.median(cheb.min(axis=1)))
-        upper = np.r_[BANDS[1:-1], np.inf]  # the last band holds score 1.0
         for i, (lo_edge, hi_edge) in enumerate(zip(BANDS[:-1], upper)):
             band_err[i].append(err[has_depth & (score >= lo_edge) & (score < hi_edge)])
 

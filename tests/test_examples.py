@@ -30,6 +30,5 @@ def test_score_vs_error(tiny_scene, tiny_ckpt):
     assert out.startswith("2 images")
     rho = float(re.search(r"Spearman\(score, coordinate error\), median over images: (\S+)", out).group(1))
     assert -1 <= rho <= 1
-    counts = [int(c) for c in re.findall(r"^score \[.*\): +(\d+) cells", out, re.M)]
-    counts += [int(c) for c in re.findall(r"^score \[.*\]: +(\d+) cells", out, re.M)]
+    counts = [int(c) for c in re.findall(r"^score \[.*[)\]]: +(\d+) cells", out, re.M)]
     assert len(counts) == 6 and sum(counts) > 0
