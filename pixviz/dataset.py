@@ -12,6 +12,7 @@ axis, so that ``K' pose' X == A K pose X``: the 3D targets still project onto th
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from concurrent.futures import ThreadPoolExecutor
@@ -68,6 +69,8 @@ class Sample:
     xyz_N3: np.ndarray
     K_33: np.ndarray
     pose_44: np.ndarray
+    # The warp from the stored image to this one (input pixels): buffer mapping maps cells back through it.
+    A_33: np.ndarray = dataclasses.field(default_factory=lambda: np.eye(3))
 
 
 @dataclass
@@ -204,6 +207,7 @@ def make_sample(im: TrainImage, rng: np.random.Generator, aug: AugmentConfig | N
     """An augmented example of ``im`` (``aug`` None or disabled: the image as is)."""
     H, W = im.rgb_hw3.shape[:2]
     uv, uv_rep, xyz, K, pose = im.uv_N2, im.uv_rep_N2, im.xyz_N3, im.K_33, im.pose_44
+    A = np.eye(3)
     if aug is not None and aug.enabled:
         s = math.exp(rng.uniform(math.log(aug.scale_min), math.log(aug.scale_max)))
         theta = math.radians(rng.uniform(-aug.rotation_deg, aug.rotation_deg))
@@ -223,7 +227,7 @@ def make_sample(im: TrainImage, rng: np.random.Generator, aug: AugmentConfig | N
     idx = np.flatnonzero(inside)
     if max_keypoints and len(idx) > max_keypoints:
         idx = np.sort(rng.choice(idx, max_keypoints, replace=False))
-    return Sample(rgb_f, uv[idx], uv_rep[idx], xyz[idx], K, pose)
+    return Sample(rgb_f, uv[idx], uv_rep[idx], xyz[idx], K, pose, A)
 
 
 def collate(samples: list[Sample], stride: int) -> Batch:

@@ -59,6 +59,12 @@ class NetConfig:
         output_stride: Input pixels per output cell: 2, 4, 8, 16 or 32.
         input_height: Images are resized to this height (aspect kept, width rounded to the output stride).
         encoder_act: Activation of the shared encoder: ``elu`` or ``relu``.
+        head_width: 0: the coordinate branch's final 3x3 layer gives the coordinates (end-to-end training). > 0:
+            a per-cell MLP of this width (:class:`CoordHead`) reads the branch's last hidden layer on a
+            ``head_patch`` x ``head_patch`` neighbourhood instead: the head that buffer mapping trains
+            (:mod:`pixviz.fastmap`) on the frozen rest of the network.
+        head_layers: Hidden layers of that MLP.
+        head_patch: Side of the neighbourhood of cells it reads (odd).
     """
 
     name: str
@@ -67,6 +73,9 @@ class NetConfig:
     output_stride: int = 8
     input_height: int = 240
     encoder_act: str = "elu"
+    head_width: int = 0
+    head_layers: int = 3
+    head_patch: int = 3
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "encoder_widths", tuple(int(w) for w in self.encoder_widths))
@@ -81,6 +90,8 @@ class NetConfig:
             raise ValueError("input_height must be a multiple of output_stride")
         if self.encoder_act not in ("elu", "relu"):
             raise ValueError(f"encoder_act must be elu or relu, not {self.encoder_act!r}")
+        if self.head_width < 0 or self.head_layers < 1 or self.head_patch < 1 or self.head_patch % 2 == 0:
+            raise ValueError("head_width must be >= 0, head_layers >= 1 and head_patch odd")
 
     @property
     def num_decoder_levels(self) -> int:
@@ -156,13 +167,63 @@ class _Branch(nn.Module):
             c_in = w
         self.final = nn.Conv2d(c_in, out_channels, 3, padding=1)
 
-    def forward(self, feats: dict[str, torch.Tensor]) -> torch.Tensor:
+    @property
+    def hidden_channels(self) -> int:
+        return self.final.in_channels
+
+    def hidden(self, feats: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The last hidden layer (the input of ``final``), at the output stride."""
         x = feats["conv6b"]
         for level, up, icv in zip(self.levels, self.upconv, self.iconv):
             x = icv(torch.cat([up(x), feats[_SKIP_AT_LEVEL[level]]], dim=1))
+        return x
+
+    def forward(self, feats: dict[str, torch.Tensor]) -> torch.Tensor:
+        x = self.hidden(feats)
         # The output layer in float32 even under bf16 autocast: coordinates need more than bf16's 3 digits.
         with torch.autocast(x.device.type, enabled=False):
             return self.final(x.float())
+
+
+def patch_at(hidden_BChw: torch.Tensor, uv_BK2: torch.Tensor, stride: int, patch: int) -> torch.Tensor:
+    """``(B, K, C * patch**2)``: bilinear reads of a map on a ``patch`` x ``patch`` grid of cells around input-pixel
+    positions, in :func:`torch.nn.functional.unfold`'s order (channel, then row, then column); border values
+    outside. At cell centres this equals :func:`unfold_patches` exactly: the buffer and inference read alike."""
+    h, w = hidden_BChw.shape[-2:]
+    r = patch // 2
+    d = torch.arange(-r, r + 1, dtype=uv_BK2.dtype, device=uv_BK2.device) * stride
+    dy, dx = torch.meshgrid(d, d, indexing="ij")
+    uv_BKP2 = uv_BK2[:, :, None, :] + torch.stack([dx.reshape(-1), dy.reshape(-1)], -1)  # P = patch**2
+    grid = torch.stack([2.0 * uv_BKP2[..., 0] / (stride * w) - 1.0, 2.0 * uv_BKP2[..., 1] / (stride * h) - 1.0], -1)
+    out_BCKP = F.grid_sample(hidden_BChw, grid.to(hidden_BChw.dtype), mode="bilinear", padding_mode="border",
+                             align_corners=False)
+    B, C, K, P = out_BCKP.shape
+    return out_BCKP.permute(0, 2, 1, 3).reshape(B, K, C * P)
+
+
+def unfold_patches(hidden_BChw: torch.Tensor, patch: int) -> torch.Tensor:
+    """``(B, C * patch**2, h, w)``: every cell's ``patch`` x ``patch`` neighbourhood (border cells replicated)."""
+    B, C, h, w = hidden_BChw.shape
+    r = patch // 2
+    if r == 0:
+        return hidden_BChw
+    padded = F.pad(hidden_BChw, (r, r, r, r), mode="replicate")
+    return F.unfold(padded, patch).view(B, C * patch * patch, h, w)
+
+
+class CoordHead(nn.Module):
+    """A per-cell MLP from a neighbourhood of hidden features to a scene-coordinate offset (ACE's head, as
+    ``Linear`` layers on ``(N, D)`` rows: the same as 1x1 convolutions, and it runs on any subset of cells)."""
+
+    def __init__(self, in_dim: int, width: int, layers: int) -> None:
+        super().__init__()
+        dims = [in_dim] + [width] * layers
+        self.hidden = nn.Sequential(*[m for a, b in zip(dims[:-1], dims[1:]) for m in (nn.Linear(a, b), nn.ReLU())])
+        self.out = nn.Linear(width, 3)
+
+    def forward(self, feat_ND: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(feat_ND.device.type, enabled=False):
+            return self.out(self.hidden(feat_ND.float()))
 
 
 class PixSelectNet(nn.Module):
@@ -188,6 +249,10 @@ class PixSelectNet(nn.Module):
         self.encoder = nn.ModuleDict(layers)
         self.heatmap_branch = _Branch(conf, enc_width, 1, "relu")
         self.coord_branch = _Branch(conf, enc_width, 3, "elu")
+        self.coord_head: CoordHead | None = None
+        if conf.head_width:
+            self.coord_head = CoordHead(self.coord_branch.hidden_channels * conf.head_patch ** 2, conf.head_width,
+                                        conf.head_layers)
         self.register_buffer("coord_mean", torch.zeros(3) if coord_mean is None else
                              torch.as_tensor(coord_mean, dtype=torch.float32).reshape(3).clone())
         self.register_buffer("coord_scale", torch.tensor(float(coord_scale), dtype=torch.float32))
@@ -201,6 +266,12 @@ class PixSelectNet(nn.Module):
         # Start the coordinate branch near the scene mean and the heatmap near 0.5.
         nn.init.normal_(self.coord_branch.final.weight, std=1e-3)
         nn.init.normal_(self.heatmap_branch.final.weight, std=1e-3)
+        if self.coord_head is not None:
+            for m in self.coord_head.modules():
+                if isinstance(m, nn.Linear):
+                    nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
+                    nn.init.zeros_(m.bias)
+            nn.init.normal_(self.coord_head.out.weight, std=1e-3)
 
     def set_normalization(self, mean_3: Any, scale: float) -> None:
         self.coord_mean.copy_(torch.as_tensor(mean_3, dtype=torch.float32).reshape(3))
@@ -232,12 +303,35 @@ class PixSelectNet(nn.Module):
         s = self.conf.output_stride
         h, w = -(-H // s), -(-W // s)
         feats = self.encode(image_B3HW)
-        offset_B3hw = self.coord_branch(feats)[..., :h, :w]
+        if self.coord_head is None:
+            offset_B3hw = self.coord_branch(feats)[..., :h, :w]
+        else:
+            offset_B3hw = self.head_offsets(self.coord_branch.hidden(feats)[..., :h, :w])
         coords_B3hw = self.coord_mean.view(1, 3, 1, 1) + self.coord_scale * offset_B3hw
         heatmap_B1hw = None
         if with_heatmap:
             heatmap_B1hw = torch.sigmoid(self.heatmap_branch(feats)[..., :h, :w])
         return heatmap_B1hw, coords_B3hw
+
+    def coord_features(self, image_B3HW: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """The coordinate branch's last hidden layer ``(B, C, h, w)`` (what :class:`CoordHead` reads), and the
+        encoder's features (for the heatmap branch)."""
+        H, W = image_B3HW.shape[-2:]
+        s = self.conf.output_stride
+        feats = self.encode(image_B3HW)
+        return self.coord_branch.hidden(feats)[..., : -(-H // s), : -(-W // s)], feats
+
+    def head_offsets(self, hidden_BChw: torch.Tensor) -> torch.Tensor:
+        """The head on every cell: offsets ``(B, 3, h, w)`` from the scene mean, in units of the scene scale."""
+        assert self.coord_head is not None
+        B, _, h, w = hidden_BChw.shape
+        x_ND = unfold_patches(hidden_BChw, self.conf.head_patch).permute(0, 2, 3, 1).reshape(B * h * w, -1)
+        return self.coord_head(x_ND).view(B, h, w, 3).permute(0, 3, 1, 2)
+
+    def head_coords(self, feat_ND: torch.Tensor) -> torch.Tensor:
+        """Scene coordinates ``(N, 3)`` of rows of head input (:func:`patch_at`'s output)."""
+        assert self.coord_head is not None
+        return self.coord_mean + self.coord_scale * self.coord_head(feat_ND)
 
 
 def count_parameters(model: nn.Module) -> int:
@@ -250,5 +344,5 @@ def build_model(conf: NetConfig | str, coord_mean: Any = None, coord_scale: floa
     return PixSelectNet(conf, None if coord_mean is None else torch.as_tensor(coord_mean), coord_scale)
 
 
-__all__ = ["CONFIGS", "NetConfig", "PixSelectNet", "build_model", "count_parameters", "get_config",
-           "normalize_image"]
+__all__ = ["CONFIGS", "CoordHead", "NetConfig", "PixSelectNet", "build_model", "count_parameters", "get_config",
+           "normalize_image", "patch_at", "unfold_patches"]

@@ -52,10 +52,34 @@ class TrainConfig:
     checkpoint_seconds: float = 300.0
     log_every: int = 25  # iterations per point of the training curve
     rerun: bool = False
+    # Buffer mapping (pixviz.fastmap): the network above trained end to end (or taken from encoder_from) is frozen,
+    # and a coordinate head is fitted on a buffer of its features at pixels of all train views (ACE's recipe).
+    mapping: Literal["end2end", "buffer"] = "end2end"
+    encoder_from: str = ""  # buffer: a checkpoint whose network is frozen instead of training one first
+    buffer_passes: int = 4  # views of each train image in the buffer, the first without augmentation
+    buffer_cells: int = 1024  # random output cells per view beside its SfM pixels (reprojection loss only)
+    buffer_height: int = 0  # input height of the frozen network in the buffer and after (0: its own)
+    head_width: int = 512
+    head_layers: int = 3
+    head_patch: int = 3
+    head_iters: int = 4000
+    head_batch: int = 4096
+    head_lr: float = 2e-3  # one-cycle peak (AdamW)
+    head_rep_max_px: float = 50.0  # the reprojection clamp shrinks from this ...
+    head_rep_min_px: float = 1.0  # ... to this (original-image pixels)
+    head_lambda_3d: float = 1.0  # SfM points' 3D distance, in pixels at the median depth
+    head_eval_every: int = 0  # head steps between probes of test coordinate and pose error (0: none; GT depth needed)
 
     @property
     def total_iters(self) -> int:
         return self.iters_3d + self.iters_joint
+
+    def head_fit(self):
+        """The :class:`pixviz.fastmap.head.HeadFit` these settings describe."""
+        from pixviz.fastmap.head import HeadFit
+
+        return HeadFit(iters=self.head_iters, batch=self.head_batch, lr=self.head_lr, rep_max_px=self.head_rep_max_px,
+                       rep_min_px=self.head_rep_min_px, lambda_3d=self.head_lambda_3d, seed=self.seed)
 
     def augment_config(self):
         """The :class:`pixviz.dataset.AugmentConfig` these settings describe."""

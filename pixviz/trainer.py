@@ -271,6 +271,13 @@ class _Prefetcher:
 
 
 # --- the entry --------------------------------------------------------------------------------------------------
+def _net_config_of(ck: dict[str, Any]) -> NetConfig | None:
+    try:
+        return NetConfig.from_dict(dict(ck["net_config"]))
+    except (TypeError, ValueError):
+        return None
+
+
 def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False, on_step: OnStep | None = None,
          net_conf: NetConfig | None = None) -> Path:
     """Train on ``scene_dir`` and write the checkpoint ``out``; returns ``out``.
@@ -288,6 +295,10 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
             ``CONFIGS[conf.config]``.
     """
     out = Path(out)
+    if conf.mapping == "buffer":
+        from pixviz.fastmap.recipe import main as map_with_buffer
+
+        return map_with_buffer(conf, scene_dir, out, resume=resume, net_conf=net_conf)
     device = resolve_device(conf.device)
     ctx = _init_distributed(device)
     if ctx.active and device.type == "cuda":
@@ -308,7 +319,7 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
     if resume and out.is_file():
         ck = read_checkpoint(out)
         check_scene(ck, scene, out)
-        if ck["net_config"] != net_conf.to_dict():
+        if _net_config_of(ck) != net_conf:
             raise PixvizError(f"checkpoint's network config {ck['net_config'].get('name')!r} differs from "
                               f"{net_conf.name!r}: resume with the config it was trained with", path=out)
     data = TrainingSet(scene, net_conf)
