@@ -100,14 +100,16 @@ def resolve_device(device: str | torch.device = "auto") -> torch.device:
     return torch.device(device)
 
 
-def predict(model: PixSelectNet, rgb_HW3_uint8: np.ndarray, *, device: str | torch.device | None = None
-            ) -> Prediction:
+def predict(model: PixSelectNet, rgb_HW3_uint8: np.ndarray, *, device: str | torch.device | None = None,
+            lazy: bool = True) -> Prediction:
     """Heatmap and scene coordinates of one original-resolution RGB image.
 
     Args:
         model: A network (put in eval mode by the caller, as :func:`pixviz.checkpoint.load_checkpoint` does).
         rgb_HW3_uint8: The image as read (any size).
         device: Where to run; default: where the model's weights are.
+        lazy: With a coordinate head, run it only on the cells asked for (:meth:`Prediction.coords_at`); all
+            cells are computed when ``coords_hw3`` is first read.
     """
     dev = next(model.parameters()).device if device is None else resolve_device(device)
     if next(model.parameters()).device != dev:
@@ -116,11 +118,33 @@ def predict(model: PixSelectNet, rgb_HW3_uint8: np.ndarray, *, device: str | tor
     with torch.inference_mode():
         t0 = time.perf_counter()
         image_13HW = prep.tensor().unsqueeze(0).to(dev)
-        heatmap_B1hw, coords_B3hw = model(image_13HW)
-        heatmap_hw = heatmap_B1hw[0, 0].float().cpu().numpy()
-        coords_hw3 = coords_B3hw[0].permute(1, 2, 0).float().cpu().numpy()
+        if model.coord_head is not None and lazy:
+            hidden_1Chw, feats = model.coord_features(image_13HW)
+            h, w = hidden_1Chw.shape[-2:]
+            heatmap_hw = model.heatmap(feats, h, w)[0, 0].float().cpu().numpy()
+            coords_hw3 = None
+            coords_fn = _head_at_cells(model, hidden_1Chw)
+        else:
+            heatmap_B1hw, coords_B3hw = model(image_13HW)
+            heatmap_hw = heatmap_B1hw[0, 0].float().cpu().numpy()
+            coords_hw3 = np.ascontiguousarray(coords_B3hw[0].permute(1, 2, 0).float().cpu().numpy(), dtype=np.float32)
+            coords_fn = None
         network_ms = (time.perf_counter() - t0) * 1000.0
     h, w = heatmap_hw.shape
     uv_hw2 = cell_centers(h, w, model.conf.output_stride, prep.scale_xy)
-    return Prediction(np.ascontiguousarray(heatmap_hw, dtype=np.float32),
-                      np.ascontiguousarray(coords_hw3, dtype=np.float32), uv_hw2, network_ms)
+    return Prediction(np.ascontiguousarray(heatmap_hw, dtype=np.float32), coords_hw3, uv_hw2, network_ms,
+                      coords_fn=coords_fn)
+
+
+def _head_at_cells(model: PixSelectNet, hidden_1Chw: torch.Tensor):
+    """A function of flat cell indices running the coordinate head on those cells only (cell i*w + j)."""
+    from pixviz.network import unfold_patches
+
+    patches_DN = unfold_patches(hidden_1Chw, model.conf.head_patch)[0].flatten(1)
+
+    def coords_at(cells_N: np.ndarray) -> np.ndarray:
+        idx = torch.from_numpy(np.asarray(cells_N, dtype=np.int64)).to(patches_DN.device)
+        with torch.inference_mode():
+            return model.head_coords(patches_DN[:, idx].T).float().cpu().numpy()
+
+    return coords_at

@@ -158,10 +158,10 @@ def localize_prediction(pred: Prediction, camera: pycolmap.Camera, sel: SelectCo
     gt = gt or QueryGT()
     t0 = time.perf_counter()
     heat = pred.heatmap_hw
-    finite = np.isfinite(heat).all() and np.isfinite(pred.coords_hw3).all()
     cells = select(heat, sel)
     uv = pred.uv_hw2.reshape(-1, 2)[cells].astype(np.float64)
-    xyz = pred.coords_hw3.reshape(-1, 3)[cells].astype(np.float64)
+    xyz = pred.coords_at(cells).astype(np.float64)  # a coordinate head runs on these cells only
+    finite = np.isfinite(heat).all() and np.isfinite(xyz).all()
     scores = heat.ravel()[cells].astype(np.float64)
     if len(cells):  # keep only finite correspondences; non-finite ones are reported below when all are
         keep = np.isfinite(xyz).all(1) & np.isfinite(uv).all(1)

@@ -308,10 +308,12 @@ class PixSelectNet(nn.Module):
         else:
             offset_B3hw = self.head_offsets(self.coord_branch.hidden(feats)[..., :h, :w])
         coords_B3hw = self.coord_mean.view(1, 3, 1, 1) + self.coord_scale * offset_B3hw
-        heatmap_B1hw = None
-        if with_heatmap:
-            heatmap_B1hw = torch.sigmoid(self.heatmap_branch(feats)[..., :h, :w])
+        heatmap_B1hw = self.heatmap(feats, h, w) if with_heatmap else None
         return heatmap_B1hw, coords_B3hw
+
+    def heatmap(self, feats: dict[str, torch.Tensor], h: int, w: int) -> torch.Tensor:
+        """The heatmap branch on the encoder's features: ``(B, 1, h, w)`` in [0, 1]."""
+        return torch.sigmoid(self.heatmap_branch(feats)[..., :h, :w])
 
     def coord_features(self, image_B3HW: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The coordinate branch's last hidden layer ``(B, C, h, w)`` (what :class:`CoordHead` reads), and the

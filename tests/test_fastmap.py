@@ -147,3 +147,20 @@ def test_train_mapping_buffer_writes_a_checkpoint_that_reloads_with_its_head(tin
     before = out.stat().st_mtime_ns
     trainer.main(conf, tiny_scene, out, resume=True)
     assert out.stat().st_mtime_ns == before
+
+
+def test_lazy_head_coordinates_equal_the_dense_forward():
+    """pixselect runs the head on its few hundred cells only; those coordinates must be the dense ones."""
+    from pixviz.inference import predict
+
+    torch.manual_seed(0)
+    model = build_model(get_config("tiny").replace(head_width=16, head_layers=2), np.array([1.0, 2.0, 3.0]), 5.0)
+    model.eval()
+    rgb = (np.random.default_rng(0).random((240, 320, 3)) * 255).astype(np.uint8)
+    lazy = predict(model, rgb)
+    dense = predict(model, rgb, lazy=False)
+    assert not lazy.coords_dense and dense.coords_dense
+    cells = np.array([0, 5, 17, 100, lazy.heatmap_hw.size - 1])
+    assert np.allclose(lazy.coords_at(cells), dense.coords_hw3.reshape(-1, 3)[cells], atol=1e-5)
+    assert np.allclose(lazy.heatmap_hw, dense.heatmap_hw)
+    assert np.allclose(lazy.coords_hw3, dense.coords_hw3, atol=1e-5) and lazy.coords_dense
