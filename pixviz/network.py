@@ -44,6 +44,10 @@ ENCODER_LAYERS = (
 # Skip feature per decoder level (level k = stride 2**k): the encoder layer whose output has that stride.
 _SKIP_AT_LEVEL = {5: "conv5b", 4: "conv4b", 3: "conv3b", 2: "conv2", 1: "conv1"}
 ENCODER_STRIDE = 64  # conv6b
+# The encoder layers that `head_features="pyramid"` reads for each output stride: the last of each stride from the
+# output stride down to 64.
+_PYRAMID_LEVELS = {s: tuple(n for lv, n in ((3, "conv3b"), (4, "conv4b"), (5, "conv5b"), (6, "conv6b"))
+                            if 2 ** lv >= s) for s in (2, 4, 8, 16, 32)}
 
 
 @dataclass(frozen=True)
@@ -65,6 +69,9 @@ class NetConfig:
             (:mod:`pixviz.fastmap`) on the frozen rest of the network.
         head_layers: Hidden layers of that MLP.
         head_patch: Side of the neighbourhood of cells it reads (odd).
+        head_features: What the head reads at a cell: ``coord`` (the coordinate branch's last hidden layer) or
+            ``pyramid`` (that, the heatmap branch's, and every encoder level from stride 8 down, upsampled
+            bilinearly to the output grid: more context per cell).
     """
 
     name: str
@@ -76,6 +83,7 @@ class NetConfig:
     head_width: int = 0
     head_layers: int = 3
     head_patch: int = 3
+    head_features: str = "coord"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "encoder_widths", tuple(int(w) for w in self.encoder_widths))
@@ -92,6 +100,8 @@ class NetConfig:
             raise ValueError(f"encoder_act must be elu or relu, not {self.encoder_act!r}")
         if self.head_width < 0 or self.head_layers < 1 or self.head_patch < 1 or self.head_patch % 2 == 0:
             raise ValueError("head_width must be >= 0, head_layers >= 1 and head_patch odd")
+        if self.head_features not in ("coord", "pyramid"):
+            raise ValueError(f"head_features must be coord or pyramid, not {self.head_features!r}")
 
     @property
     def num_decoder_levels(self) -> int:
@@ -251,8 +261,7 @@ class PixSelectNet(nn.Module):
         self.coord_branch = _Branch(conf, enc_width, 3, "elu")
         self.coord_head: CoordHead | None = None
         if conf.head_width:
-            self.coord_head = CoordHead(self.coord_branch.hidden_channels * conf.head_patch ** 2, conf.head_width,
-                                        conf.head_layers)
+            self.coord_head = CoordHead(self.head_channels * conf.head_patch ** 2, conf.head_width, conf.head_layers)
         self.register_buffer("coord_mean", torch.zeros(3) if coord_mean is None else
                              torch.as_tensor(coord_mean, dtype=torch.float32).reshape(3).clone())
         self.register_buffer("coord_scale", torch.tensor(float(coord_scale), dtype=torch.float32))
@@ -272,6 +281,16 @@ class PixSelectNet(nn.Module):
                     nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
                     nn.init.zeros_(m.bias)
             nn.init.normal_(self.coord_head.out.weight, std=1e-3)
+
+    @property
+    def head_channels(self) -> int:
+        """Channels per cell of :meth:`coord_features` (before the neighbourhood is unfolded)."""
+        c = self.coord_branch.hidden_channels
+        if self.conf.head_features == "pyramid":
+            c += self.heatmap_branch.hidden_channels
+            c += sum(w for (name, _, _), w in zip(ENCODER_LAYERS, self.conf.encoder_widths)
+                     if name in _PYRAMID_LEVELS[self.conf.output_stride])
+        return c
 
     def set_normalization(self, mean_3: Any, scale: float) -> None:
         self.coord_mean.copy_(torch.as_tensor(mean_3, dtype=torch.float32).reshape(3))
@@ -302,11 +321,12 @@ class PixSelectNet(nn.Module):
         H, W = image_B3HW.shape[-2:]
         s = self.conf.output_stride
         h, w = -(-H // s), -(-W // s)
-        feats = self.encode(image_B3HW)
         if self.coord_head is None:
+            feats = self.encode(image_B3HW)
             offset_B3hw = self.coord_branch(feats)[..., :h, :w]
         else:
-            offset_B3hw = self.head_offsets(self.coord_branch.hidden(feats)[..., :h, :w])
+            hidden_BChw, feats = self.coord_features(image_B3HW)
+            offset_B3hw = self.head_offsets(hidden_BChw)
         coords_B3hw = self.coord_mean.view(1, 3, 1, 1) + self.coord_scale * offset_B3hw
         heatmap_B1hw = self.heatmap(feats, h, w) if with_heatmap else None
         return heatmap_B1hw, coords_B3hw
@@ -320,8 +340,16 @@ class PixSelectNet(nn.Module):
         encoder's features (for the heatmap branch)."""
         H, W = image_B3HW.shape[-2:]
         s = self.conf.output_stride
+        h, w = -(-H // s), -(-W // s)
         feats = self.encode(image_B3HW)
-        return self.coord_branch.hidden(feats)[..., : -(-H // s), : -(-W // s)], feats
+        hidden = self.coord_branch.hidden(feats)
+        if self.conf.head_features == "pyramid":
+            size = hidden.shape[-2:]  # the padded grid: every level is resized to it, then all are cropped
+            maps = [hidden, self.heatmap_branch.hidden(feats)]
+            maps += [F.interpolate(feats[n], size=size, mode="bilinear", align_corners=False)
+                     for n in _PYRAMID_LEVELS[s]]
+            hidden = torch.cat(maps, dim=1)
+        return hidden[..., :h, :w], feats
 
     def head_offsets(self, hidden_BChw: torch.Tensor) -> torch.Tensor:
         """The head on every cell: offsets ``(B, 3, h, w)`` from the scene mean, in units of the scene scale."""

@@ -62,6 +62,7 @@ class TrainConfig:
     head_width: int = 512
     head_layers: int = 3
     head_patch: int = 3
+    head_features: Literal["coord", "pyramid"] = "coord"  # what the head reads (pixviz.network.NetConfig)
     head_iters: int = 4000
     head_batch: int = 4096
     head_lr: float = 2e-3  # one-cycle peak (AdamW)
