@@ -131,12 +131,17 @@ def load_checkpoint(path: str | Path, *, scene: Any = None, device: str | torch.
 def export_inference(src: str | Path, dst: str | Path, *, half: bool = True) -> Path:
     """A small inference-only copy of a checkpoint: no optimizer state, weights in float16 when ``half``.
 
-    Loading casts the weights back to float32 (``load_state_dict`` copies into the model's parameters).
+    Loading casts the weights back to float32 (``load_state_dict`` copies into the model's parameters). The
+    normalization buffers and what outputs coordinates (the coordinate head, else the coordinate branch) stay float32.
     """
     data = read_checkpoint(src)
     data = {**data, "optimizer": None}
     if half:
-        data["model"] = {k: v.half() if v.is_floating_point() and not k.startswith("coord_") else v
+        # What outputs coordinates stays float32 (tens of metres; fp16 weights, 3 digits, would move them by
+        # centimetres): the coordinate head where there is one, else the coordinate branch; and the normalization.
+        has_head = any(k.startswith("coord_head.") for k in data["model"])
+        exact = ("coord_head.", "coord_mean", "coord_scale") if has_head else ("coord_",)
+        data["model"] = {k: v.half() if v.is_floating_point() and not k.startswith(exact) else v
                          for k, v in data["model"].items()}
     atomic_write(Path(dst), lambda tmp: torch.save(data, tmp))
     return Path(dst)

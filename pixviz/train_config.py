@@ -11,7 +11,7 @@ from pixviz.errors import PixvizError
 
 @dataclass
 class TrainConfig:
-    """Training settings; :data:`TRAIN_PRESETS` holds one per network config."""
+    """Training settings; :data:`TRAIN_PRESETS` holds the named recipes (``config`` is the network they train)."""
 
     config: Literal["tiny", "cpu", "paper"] = "cpu"  # the network config (pixviz.network.CONFIGS)
     iters_3d: int = 10000  # stage 1: L_3D only
@@ -96,9 +96,12 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(config="paper", iters_3d=400_000, iters_joint=200_000, batch_size=1, lr=1e-4,
                          lr_schedule="constant", warmup=0, sim_patch=8, rep_max_px=1000.0, rep_soft_px=100.0,
                          grad_clip=0.0, checkpoint_every=5000),
-    # Under an hour on a laptop CPU (bf16 where it has AMX / AVX-512 BF16): lr 5e-4 with warm-up and cosine decay,
-    # batch 4, gradient clipping (docs/training.md has the measurements).
-    "cpu": TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4),
+    # Mapping on a CPU in under half an hour (docs/mapping.md has the measurements): the `cpu` network trained end to
+    # end briefly (its encoder and heatmap), then frozen, and a coordinate head fitted from a pixel buffer.
+    "cpu": TrainConfig(config="cpu", iters_3d=1500, iters_joint=1000, batch_size=4, lr=5e-4, mapping="buffer",
+                       head_iters=2500, head_eval_every=500),
+    # The end-to-end recipe that was `cpu` before buffer mapping: 68 min with bf16 instructions (docs/training.md).
+    "cpu-end2end": TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4),
     # Tests: a few hundred iterations on tiny images.
     "tiny": TrainConfig(config="tiny", iters_3d=150, iters_joint=150, batch_size=4, lr=5e-4, warmup=10,
                         lr_schedule="constant", log_every=10, max_keypoints=512),

@@ -480,7 +480,16 @@ def summarize(out: Path, scene_dir: Path, *, device: str = "auto") -> str:
 
     scene = load_scene(scene_dir)
     model, meta = load_checkpoint(out, scene=scene, device=resolve_device(device))
-    lines = [f"train: {meta['iteration']} iterations -> {out}"]
+    lines = [f"train: {meta['iteration']} {'head steps' if meta.get('stage') == 'head' else 'iterations'} -> {out}"]
+    minutes = (meta.get("extra") or {}).get("mapping_minutes")
+    if minutes:
+        lines.append("  mapping minutes: " + ", ".join(f"{k} {v:.1f}" for k, v in minutes.items())
+                     + f" (total {sum(minutes.values()):.1f})")
+    head = [h for h in meta.get("history", []) if h.get("stage") == "head"]
+    if head:
+        lines.append(f"  head: reprojection median {head[0]['rep_med_px']:.4g} -> {head[-1]['rep_med_px']:.4g} px, "
+                     f"under 10 px {head[0]['under_10px']:.0%} -> {head[-1]['under_10px']:.0%}, "
+                     f"l_3d {head[0]['l_3d']:.4g} -> {head[-1]['l_3d']:.4g}")
     for stage, d in curve_summary(meta.get("history", [])).items():
         parts = [f"{k} {d[k + '_first']:.4g} -> {d[k + '_last']:.4g}" for k in ("l_3d", "l_rep", "l_sim")
                  if k + "_first" in d]

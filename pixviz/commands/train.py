@@ -1,7 +1,8 @@
 """``pixviz train SCENE --out CKPT``: train the PixSelect network on a mapped scene.
 
-``--config`` picks a network and its training preset (``cpu``, the default: under an hour on a laptop CPU; ``tiny``:
-tests; ``paper``: the paper's network and schedule, for a GPU); any other option overrides the preset.
+``--config`` picks a training preset and the network it trains (``cpu``, the default: buffer mapping, under half an
+hour on a laptop CPU; ``cpu-end2end``: the same network trained end to end, about an hour; ``tiny``: tests;
+``paper``: the paper's network and schedule, for a GPU); any other option overrides the preset.
 ``torchrun --nproc_per_node N -m pixviz train ...`` trains data-parallel on N processes.
 """
 
@@ -21,8 +22,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     base = TrainConfig()
     diffs = []
     for name, pre in TRAIN_PRESETS.items():
-        changed = [f"{k.replace('_', '-')}={v}" for k, v in vars(pre).items()
-                   if v != getattr(base, k) and k != "config"]
+        changed = [f"{k.replace('_', '-')}={v}" for k, v in vars(pre).items() if v != getattr(base, k)]
         diffs.append(f"  {name}: " + (", ".join(changed) if changed else "the defaults shown"))
     p = sub.add_parser("train", help="train the network (two stages: L_3D, then L_sim + L_rep + L_3D)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
@@ -30,15 +30,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scene", type=Path, help="scene folder (mapped: train images need SfM observations)")
     p.add_argument("--out", type=Path, required=True, help="checkpoint file to write (atomically, repeatedly)")
     p.add_argument("--resume", action="store_true", help="continue the training in --out where it stopped")
-    add_dataclass_args(p, TrainConfig)
+    p.add_argument("--config", choices=list(TRAIN_PRESETS), default="cpu",
+                   help="the training preset (default: cpu); each names the network it trains")
+    import dataclasses
+
+    add_dataclass_args(p, TrainConfig, only=[f.name for f in dataclasses.fields(TrainConfig) if f.name != "config"])
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from pixviz.train_config import preset
 
-    base = preset(getattr(args, "config", "cpu"))
-    conf = dataclass_from_args(base, args)
+    base = preset(args.config)
+    conf = dataclass_from_args(base, argparse.Namespace(**{k: v for k, v in vars(args).items() if k != "config"}))
     from pixviz import trainer
 
     try:
