@@ -3,7 +3,8 @@
 - ``pnp_ms``: PnP-RANSAC per backend at 100, 200, 600 and 4800 correspondences with 30% outliers.
 - ``network_ms``: forward time per network config at 240 and 480 px input height (random weights: the
   time does not depend on them).
-- ``localize_ms_per_query``: end to end (network, selection, PnP) on a scene's test images with a checkpoint.
+- ``localize_ms_per_query``: end to end (network, selection, PnP, and the evaluation against GT) on a scene's
+  test images with a checkpoint; ``query_ms``: a query alone (decode, network, selection, PnP).
 - ``reselect_ms``: the viewer's re-selection: a new threshold on cached network outputs (selection + PnP).
 
 The figures that matter are ratios within one run (dense-4800 PnP over 200-selected PnP: the paper reports
@@ -104,7 +105,7 @@ def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -
     sel, pnp = SelectConfig(), PnPConfig()
     loc.prediction(names[0])  # warm-up
     loc._cache.clear()
-    total, reselect, network, dense_pnp, sel_pnp = [], [], [], [], []
+    total, reselect, network, dense_pnp, sel_pnp, query = [], [], [], [], [], []
     for name in progress.bar(names, desc="bench: localize", unit="img"):
         t0 = time.perf_counter()
         r = loc.localize(name, sel, pnp)
@@ -117,9 +118,17 @@ def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -
         reselect.append(_timeit(lambda: localize_prediction(pred, cam, other, pnp, gt=None), 3, warmup=0))
         d = localize_prediction(pred, cam, dataclasses.replace(sel, select="dense"), pnp, gt=gt)
         dense_pnp.append(d.timings["pnp"])
+        # What a user's query costs: decode the image, the network, selection (and the head on the selected cells
+        # where the network has one), PnP. `localize_ms_per_query` adds the evaluation (GT depth, semantics).
+        t0 = time.perf_counter()
+        from pixviz.inference import predict
+
+        localize_prediction(predict(loc.model, scene.load_rgb(name), device=loc.device), cam, sel, pnp)
+        query.append((time.perf_counter() - t0) * 1e3)
     return {
         "scene": str(scene_dir), "checkpoint": str(ckpt), "n_queries": len(names),
         "localize_ms_per_query": float(np.median(total)),
+        "query_ms": float(np.median(query)),
         "network_ms_per_query": float(np.median(network)),
         "reselect_ms": float(np.median(reselect)),
         "pnp_ms_pixselect": float(np.median(sel_pnp)),
@@ -168,7 +177,10 @@ def format_report(b: dict[str, Any]) -> str:
     lines.append("")
     if isinstance(loc, dict):
         lines += [f"localize ({loc['n_queries']} queries of {loc['scene']}):",
-                  f"  end to end {loc['localize_ms_per_query']:.1f} ms/query (network {loc['network_ms_per_query']:.1f})",
+                  f"  end to end {loc['localize_ms_per_query']:.1f} ms/query (network {loc['network_ms_per_query']:.1f}), "
+                  f"with the evaluation",
+                  f"  a query alone (decode, network, selection, PnP) {loc['query_ms']:.1f} ms: "
+                  f"{1000 / loc['query_ms']:.1f} queries/s",
                   f"  re-selection on cached outputs {loc['reselect_ms']:.2f} ms",
                   f"  PnP: pixselect {loc['pnp_ms_pixselect']:.2f} ms, dense {loc['pnp_ms_dense']:.2f} ms "
                   f"({loc['pnp_ms_dense'] / max(loc['pnp_ms_pixselect'], 1e-9):.1f}x)"]

@@ -96,11 +96,12 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(config="paper", iters_3d=400_000, iters_joint=200_000, batch_size=1, lr=1e-4,
                          lr_schedule="constant", warmup=0, sim_patch=8, rep_max_px=1000.0, rep_soft_px=100.0,
                          grad_clip=0.0, checkpoint_every=5000),
-    # Mapping on a CPU in under half an hour (docs/mapping.md has the measurements): the `cpu` network trained end to
-    # end briefly (its encoder and heatmap), then frozen, and a coordinate head fitted from a pixel buffer.
-    "cpu": TrainConfig(config="cpu", iters_3d=1500, iters_joint=1000, batch_size=4, lr=5e-4, mapping="buffer",
-                       head_iters=2500, head_eval_every=500),
-    # The end-to-end recipe that was `cpu` before buffer mapping: 68 min with bf16 instructions (docs/training.md).
+    # The most accurate recipe measured on a CPU (docs/mapping.md): the `cpu` network trained end to end (68 min with
+    # bf16 instructions), then frozen, and a coordinate head fitted from a pixel buffer (22 min): 3.68 -> 2.13 m on
+    # the default scene. A 12-minute end-to-end start instead (half an hour in all) gave worse features: 5-7 m.
+    "cpu": TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4, mapping="buffer",
+                       head_iters=4000, head_eval_every=500),
+    # The same network trained end to end only: the `cpu` preset before buffer mapping (docs/training.md).
     "cpu-end2end": TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4),
     # Tests: a few hundred iterations on tiny images.
     "tiny": TrainConfig(config="tiny", iters_3d=150, iters_joint=150, batch_size=4, lr=5e-4, warmup=10,
