@@ -69,6 +69,7 @@ class NetConfig:
             (:mod:`pixviz.fastmap`) on the frozen rest of the network.
         head_layers: Hidden layers of that MLP.
         head_patch: Side of the neighbourhood of cells it reads (odd).
+        head_standardize: The head standardizes each input by the buffer's mean and spread.
         head_features: What the head reads at a cell: ``coord`` (the coordinate branch's last hidden layer) or
             ``pyramid`` (that, the heatmap branch's, and every encoder level from stride 8 down, upsampled
             bilinearly to the output grid: more context per cell).
@@ -84,6 +85,7 @@ class NetConfig:
     head_layers: int = 3
     head_patch: int = 3
     head_features: str = "coord"
+    head_standardize: bool = False
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "encoder_widths", tuple(int(w) for w in self.encoder_widths))
@@ -225,15 +227,22 @@ class CoordHead(nn.Module):
     """A per-cell MLP from a neighbourhood of hidden features to a scene-coordinate offset (ACE's head, as
     ``Linear`` layers on ``(N, D)`` rows: the same as 1x1 convolutions, and it runs on any subset of cells)."""
 
-    def __init__(self, in_dim: int, width: int, layers: int) -> None:
+    def __init__(self, in_dim: int, width: int, layers: int, *, standardize: bool = False) -> None:
         super().__init__()
         dims = [in_dim] + [width] * layers
         self.hidden = nn.Sequential(*[m for a, b in zip(dims[:-1], dims[1:]) for m in (nn.Linear(a, b), nn.ReLU())])
         self.out = nn.Linear(width, 3)
+        self.standardize = standardize
+        if standardize:  # per-input statistics of the buffer (set by the fit): features of unlike scales
+            self.register_buffer("in_mean", torch.zeros(in_dim))
+            self.register_buffer("in_std", torch.ones(in_dim))
 
     def forward(self, feat_ND: torch.Tensor) -> torch.Tensor:
         with torch.autocast(feat_ND.device.type, enabled=False):
-            return self.out(self.hidden(feat_ND.float()))
+            x = feat_ND.float()
+            if self.standardize:
+                x = (x - self.in_mean) / self.in_std
+            return self.out(self.hidden(x))
 
 
 class PixSelectNet(nn.Module):
@@ -261,7 +270,8 @@ class PixSelectNet(nn.Module):
         self.coord_branch = _Branch(conf, enc_width, 3, "elu")
         self.coord_head: CoordHead | None = None
         if conf.head_width:
-            self.coord_head = CoordHead(self.head_channels * conf.head_patch ** 2, conf.head_width, conf.head_layers)
+            self.coord_head = CoordHead(self.head_channels * conf.head_patch ** 2, conf.head_width, conf.head_layers,
+                                        standardize=conf.head_standardize)
         self.register_buffer("coord_mean", torch.zeros(3) if coord_mean is None else
                              torch.as_tensor(coord_mean, dtype=torch.float32).reshape(3).clone())
         self.register_buffer("coord_scale", torch.tensor(float(coord_scale), dtype=torch.float32))

@@ -63,6 +63,7 @@ class TrainConfig:
     head_layers: int = 3
     head_patch: int = 3
     head_features: Literal["coord", "pyramid"] = "coord"  # what the head reads (pixviz.network.NetConfig)
+    head_standardize: bool = False  # the head standardizes its inputs by the buffer's statistics
     head_iters: int = 4000
     head_batch: int = 4096
     head_lr: float = 2e-3  # one-cycle peak (AdamW)

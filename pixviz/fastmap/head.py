@@ -92,6 +92,11 @@ def fit_head(model: PixSelectNet, buf: PixelBuffer, fit: HeadFit, *, on_log: OnH
         raise ValueError("the model has no coordinate head (head_width 0)")
     if len(buf) == 0:
         raise ValueError("the buffer is empty")
+    if head.standardize:  # statistics of (up to) 200k rows
+        sample = buf.feat_ND[torch.randperm(len(buf), generator=torch.Generator().manual_seed(fit.seed))[:200_000]]
+        sample = sample.float()
+        head.in_mean.copy_(sample.mean(0))
+        head.in_std.copy_(sample.std(0).clamp_min(1e-3))
     head.train()
     opt = torch.optim.AdamW(head.parameters(), lr=fit.lr, weight_decay=fit.weight_decay)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=fit.lr, total_steps=max(fit.iters, 1),

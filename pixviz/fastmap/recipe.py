@@ -34,7 +34,7 @@ _logger = logging.getLogger(__name__)
 def head_network(base: PixSelectNet, conf: TrainConfig) -> PixSelectNet:
     """``base``'s weights, frozen, plus a fresh coordinate head (the only trainable part)."""
     net_conf = base.conf.replace(head_width=conf.head_width, head_layers=conf.head_layers, head_patch=conf.head_patch,
-                                 head_features=conf.head_features,
+                                 head_features=conf.head_features, head_standardize=conf.head_standardize,
                                  input_height=conf.buffer_height or base.conf.input_height)
     torch.manual_seed(conf.seed)
     model = PixSelectNet(net_conf, base.coord_mean.clone(), float(base.coord_scale))
