@@ -164,3 +164,22 @@ def test_lazy_head_coordinates_equal_the_dense_forward():
     assert np.allclose(lazy.coords_at(cells), dense.coords_hw3.reshape(-1, 3)[cells], atol=1e-5)
     assert np.allclose(lazy.heatmap_hw, dense.heatmap_hw)
     assert np.allclose(lazy.coords_hw3, dense.coords_hw3, atol=1e-5) and lazy.coords_dense
+
+
+def test_standardized_head_takes_the_buffer_statistics_and_round_trips(scene, tiny_scene, tmp_path):
+    from pixviz.checkpoint import save_checkpoint
+
+    torch.manual_seed(0)
+    conf = dataclasses.replace(trainer.preset("tiny"), mapping="buffer", head_width=32, head_layers=2,
+                               head_features="pyramid", head_patch=1, head_standardize=True)
+    model = head_network(build_model("tiny", np.zeros(3), 10.0), conf)
+    data = TrainingSet(scene, model.conf, scene.train_names[:8], threads=1)
+    buf = build_buffer(model, data, scene, passes=1, cells=16, aug=conf.augment_config())
+    assert buf.feat_ND.shape[1] == model.head_channels  # both hidden layers and the encoder levels
+    fit_head(model, buf, HeadFit(iters=5, batch=128, log_every=5))
+    feats = buf.feat_ND.float()
+    assert torch.allclose(model.coord_head.in_mean, feats.mean(0), atol=1e-3)
+    assert torch.allclose(model.coord_head.in_std, feats.std(0).clamp_min(1e-3), rtol=1e-2, atol=1e-3)
+    path = save_checkpoint(tmp_path / "std.pt", model, scene_fingerprint=load_scene(tiny_scene).fingerprint())
+    again, _ = load_checkpoint(path)
+    assert torch.equal(again.coord_head.in_std, model.coord_head.in_std)
