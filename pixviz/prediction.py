@@ -42,10 +42,6 @@ class Prediction:
             self.network_ms += (time.perf_counter() - t0) * 1e3
         return self._coords_hw3
 
-    @coords_hw3.setter
-    def coords_hw3(self, value: np.ndarray) -> None:
-        self._coords_hw3 = value
-
     @property
     def coords_dense(self) -> bool:
         """Whether every cell's coordinates are computed already."""
@@ -54,8 +50,10 @@ class Prediction:
     def coords_at(self, cells_N: np.ndarray) -> np.ndarray:
         """Coordinates ``(N, 3)`` of flat cell indices: only those cells run through the head when lazy."""
         cells_N = np.asarray(cells_N, dtype=np.int64)
-        if self._coords_hw3 is not None or len(cells_N) == 0:
-            return self.coords_hw3.reshape(-1, 3)[cells_N] if len(cells_N) else np.zeros((0, 3), np.float32)
+        if len(cells_N) == 0:
+            return np.zeros((0, 3), np.float32)
+        if self._coords_hw3 is not None:
+            return self._coords_hw3.reshape(-1, 3)[cells_N]
         return np.asarray(self.coords_fn(cells_N), dtype=np.float32).reshape(-1, 3)
 
     def __repr__(self) -> str:

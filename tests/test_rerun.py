@@ -26,7 +26,7 @@ from pixviz.selection import SelectConfig
 
 from .helpers import ROOT, TEMPLE, run_cli, temple_subset, listening_addresses
 
-rr = pytest.importorskip("rerun")
+import rerun as rr  # noqa: E402  (a required dependency: a broken install must fail, not skip)
 from pixviz.rerun_log import LAYOUTS, RunRecorder, record_run  # noqa: E402
 from pixviz.rerun_log.common import GREEN, RED  # noqa: E402
 from pixviz.rerun_log.readback import read_recording  # noqa: E402

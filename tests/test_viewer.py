@@ -18,8 +18,8 @@ from pixviz.errors import PixvizError
 
 from .helpers import ROOT, run_cli
 
-viser = pytest.importorskip("viser")
-pytest.importorskip("plotly")
+import plotly  # noqa: E402,F401  (required dependencies: a broken install must fail, not skip)
+import viser  # noqa: E402,F401
 
 from pixviz.viewer.app import ViewerApp, is_loopback  # noqa: E402
 from pixviz.viewer.export import safe_export_dir  # noqa: E402
@@ -215,7 +215,6 @@ def test_export_stays_inside_its_folder(app, tmp_path):
 
 
 def test_send_to_rerun_writes_a_recording(app):
-    pytest.importorskip("rerun")
     where = app.send_to_rerun()
     path = Path(where)
     assert path.is_file() and path.resolve().is_relative_to(app.export_root)

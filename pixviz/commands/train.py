@@ -1,14 +1,16 @@
 """``pixviz train SCENE --out CKPT``: train the PixSelect network on a mapped scene.
 
-``--config`` picks a training preset and the network it trains (``cpu``, the default: buffer mapping, under half an
-hour on a laptop CPU; ``cpu-end2end``: the same network trained end to end, about an hour; ``tiny``: tests;
-``paper``: the paper's network and schedule, for a GPU); any other option overrides the preset.
+``--config`` picks a training preset and the network it trains (``cpu``, the default: the network trained end to
+end, then frozen, and a coordinate head fitted from a pixel buffer, about 1.5 h on a laptop CPU; ``cpu-end2end``: the
+end-to-end part alone, about an hour; ``tiny``: tests; ``paper``: the paper's network and schedule, for a GPU); any
+other option overrides the preset.
 ``torchrun --nproc_per_node N -m pixviz train ...`` trains data-parallel on N processes.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 from pixviz.config import add_dataclass_args, dataclass_from_args
@@ -32,8 +34,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--resume", action="store_true", help="continue the training in --out where it stopped")
     p.add_argument("--config", choices=list(TRAIN_PRESETS), default="cpu",
                    help="the training preset (default: cpu); each names the network it trains")
-    import dataclasses
-
     add_dataclass_args(p, TrainConfig, only=[f.name for f in dataclasses.fields(TrainConfig) if f.name != "config"])
     p.set_defaults(func=run)
 

@@ -105,7 +105,6 @@ def build_buffer(model: PixSelectNet, data: TrainingSet, scene: Scene, *, passes
         t.append(im.pose_44[:3, 3])
         K = calibration_matrix(cam)
         focal.append(math.sqrt(K[0, 0] * K[1, 1]))
-    depths = np.concatenate([im.xyz_N3 @ im.pose_44[2, :3] + im.pose_44[2, 3] for im in data.images])
     n = 0
     was_training = model.training
     model.eval()
@@ -143,7 +142,7 @@ def build_buffer(model: PixSelectNet, data: TrainingSet, scene: Scene, *, passes
     buf = PixelBuffer(feat[:n], ray[:n], view[:n], xyz[:n],
                       torch.from_numpy(np.stack(R).astype(np.float32)),
                       torch.from_numpy(np.stack(t).astype(np.float32)),
-                      torch.tensor(focal, dtype=torch.float32), float(np.median(depths)))
+                      torch.tensor(focal, dtype=torch.float32), data.median_depth())
     _logger.info("buffer: %d pixels (%d with an SfM point) from %d views, %.2f GB", len(buf),
                  int(buf.has_xyz_N.sum()), passes * len(data.images), buf.nbytes / 1e9)
     return buf

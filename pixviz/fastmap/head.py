@@ -102,7 +102,6 @@ def fit_head(model: PixSelectNet, buf: PixelBuffer, fit: HeadFit, *, on_log: OnH
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=fit.lr, total_steps=max(fit.iters, 1),
                                                 pct_start=0.1, div_factor=10.0, final_div_factor=20.0)
     gen = torch.Generator().manual_seed(fit.seed)
-    mean, scale = model.coord_mean.cpu(), model.coord_scale.cpu()
     history: list[dict[str, Any]] = []
     window: dict[str, list[float]] = {}
     t0, t_probe = time.perf_counter(), 0.0  # minutes count the fit, not the caller's probes
@@ -111,7 +110,7 @@ def fit_head(model: PixSelectNet, buf: PixelBuffer, fit: HeadFit, *, on_log: OnH
         for it in range(1, fit.iters + 1):
             idx = torch.randint(len(buf), (min(fit.batch, len(buf)),), generator=gen)
             rows = buf.rows(idx)
-            xyz = mean + scale * head(rows["feat_ND"])
+            xyz = model.head_coords(rows["feat_ND"])
             tau = clamp_px(fit, (it - 1) / max(fit.iters - 1, 1))
             loss, parts = mapping_loss(xyz, rows, fit, tau_px=tau, depth_ref=buf.depth_ref)
             if not torch.isfinite(loss):

@@ -80,7 +80,7 @@ def probe(model: PixSelectNet, scene, names: list[str]) -> dict[str, float]:
         loc = Localizer(scene, model)
         for strategy in ("pixselect", "dense"):
             t = [loc.localize(n, SelectConfig(select=strategy), PnPConfig()).t_err for n in names]
-            out[f"test_t_err_{strategy}"] = float(np.median([np.inf if e is None else e for e in t]))
+            out[f"test_t_err_{strategy}"] = float(np.median(t))
     finally:
         model.train(was_training)
     return out
