@@ -11,12 +11,12 @@ import argparse
 
 import numpy as np
 
-from pixviz.checkpoint import load_checkpoint
-from pixviz.coord_eval import cell_ground_truth, visible_points
-from pixviz.geometry import pose_error
-from pixviz.localizer import Localizer
-from pixviz.pnp import PnPConfig, solve
-from pixviz.scene import load_scene
+from pixviz.core.checkpoint import load_checkpoint
+from pixviz.core.localizer import Localizer
+from pixviz.core.pnp import PnPConfig, solve
+from pixviz.data.geometry import pose_error
+from pixviz.data.scene import load_scene
+from pixviz.train.coord_eval import cell_ground_truth, visible_points
 
 
 def main() -> None:

@@ -13,11 +13,11 @@ import argparse
 import numpy as np
 from scipy.stats import spearmanr
 
-from pixviz.checkpoint import load_checkpoint
-from pixviz.coord_eval import cell_ground_truth
-from pixviz.localizer import Localizer
-from pixviz.scene import load_scene
-from pixviz.selection import SelectConfig, select
+from pixviz.core.checkpoint import load_checkpoint
+from pixviz.core.localizer import Localizer
+from pixviz.core.selection import SelectConfig, select
+from pixviz.data.scene import load_scene
+from pixviz.train.coord_eval import cell_ground_truth
 
 BANDS = (0.0, 0.2, 0.4, 0.6, 0.7, 0.8, 1.0)
 

@@ -12,8 +12,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from pixviz.browser import BROWSER_ARGS, CHROMIUM, screenshot
 from pixviz.rerun_log.serve import free_port
+from pixviz.util.browser import BROWSER_ARGS, CHROMIUM, screenshot
 
 
 def main() -> None:
@@ -26,8 +26,8 @@ def main() -> None:
     ap.add_argument("--width", type=int, default=1100)
     args = ap.parse_args()
 
-    from playwright.sync_api import sync_playwright
     from PIL import Image
+    from playwright.sync_api import sync_playwright
 
     from pixviz.commands.view import open_app
 

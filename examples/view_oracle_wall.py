@@ -9,7 +9,7 @@ queries by "worst error first" to find it, and look at its diagnosis.
 import argparse
 import tempfile
 
-from pixviz.viewer.app import ViewerApp
+from pixviz.viewer.debugger import ViewerApp
 from pixviz.viewer.oracle import OracleLocalizer, make_wall_scene
 
 

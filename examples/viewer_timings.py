@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from pixviz.viewer.app import ViewerApp
+from pixviz.viewer.debugger import ViewerApp
 
 
 def free_port() -> int:

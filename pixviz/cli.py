@@ -11,7 +11,7 @@ import logging
 import sys
 
 from pixviz import __version__
-from pixviz.errors import PixvizError
+from pixviz.util.errors import PixvizError
 
 # Sub-command name -> module in pixviz.commands exposing `register(subparsers)`; order is the --help order.
 COMMANDS = ["synth", "map", "info", "train", "localize", "eval", "compare", "record", "view", "bench", "demo"]

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from pixviz.geometry import Pose
+from pixviz.data.geometry import Pose
 
 # Bundler cameras look down -z with y up; OpenCV's look down +z with y down.
 _FLIP = np.diag([1.0, -1.0, -1.0])

@@ -22,9 +22,9 @@ def tiny_ckpt(tiny_scene: Path, tmp_path_factory: pytest.TempPathFactory) -> Pat
     """An untrained ``tiny`` network saved for the tiny scene: for the commands' paths, not their accuracy."""
     import numpy as np
 
-    from pixviz.checkpoint import save_checkpoint
-    from pixviz.network import build_model
-    from pixviz.scene import load_scene
+    from pixviz.core.checkpoint import save_checkpoint
+    from pixviz.core.network import build_model
+    from pixviz.data.scene import load_scene
 
     model = build_model("tiny", np.zeros(3), 1.0)
     fingerprint = load_scene(tiny_scene).fingerprint()

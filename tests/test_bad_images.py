@@ -5,12 +5,12 @@ import shutil
 import cv2
 import numpy as np
 
-from pixviz.localize import localize_all
-from pixviz.localizer import Localizer
-from pixviz.network import build_model
-from pixviz.pnp import PnPConfig
-from pixviz.scene import load_scene
-from pixviz.selection import SelectConfig
+from pixviz.core.localizer import Localizer
+from pixviz.core.network import build_model
+from pixviz.core.pnp import PnPConfig
+from pixviz.core.selection import SelectConfig
+from pixviz.data.scene import load_scene
+from pixviz.runs.localize_split import localize_all
 
 
 def test_bad_images_fail_one_by_one(tiny_scene, tmp_path):
@@ -46,7 +46,7 @@ def test_huge_image_is_refused_from_its_header(tmp_path):
     import pytest
     from PIL import Image
 
-    from pixviz.images import MAX_PIXELS, ImageReadError, read_rgb
+    from pixviz.data.images import MAX_PIXELS, ImageReadError, read_rgb
 
     path = tmp_path / "huge.png"
     Image.new("L", (12_000, MAX_PIXELS // 12_000 + 10)).save(path)  # tiny on disk, > MAX_PIXELS decoded

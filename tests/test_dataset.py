@@ -8,10 +8,17 @@ import numpy as np
 import pytest
 import torch
 
-from pixviz.dataset import (AugmentConfig, TrainImage, augment_affine, collate, color_jitter, make_sample,
-                            warp_image)
-from pixviz.geometry import Pose
-from pixviz.losses import project_points
+from pixviz.core.losses import project_points
+from pixviz.data.geometry import Pose
+from pixviz.train.dataset import (
+    AugmentConfig,
+    TrainImage,
+    augment_affine,
+    collate,
+    color_jitter,
+    make_sample,
+    warp_image,
+)
 
 
 def _bilinear(img, uv):
@@ -80,7 +87,7 @@ def test_color_jitter_stays_in_range_and_changes_colours():
 
 
 def test_collate_pads_images_and_keypoints():
-    from pixviz.dataset import Sample
+    from pixviz.train.dataset import Sample
 
     a = Sample(np.ones((16, 24, 3), np.float32), np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((3, 3)), np.eye(3),
                np.eye(4))

@@ -11,22 +11,22 @@ import pycolmap
 import pytest
 import torch
 
-from pixviz import trainer
-from pixviz.coord_eval import cell_ground_truth, coord_errors
-from pixviz.dataset import TrainingSet
-from pixviz.geometry import project
-from pixviz.localize import LocalizeConfig, open_localizer
-from pixviz.compare import run_compare
-from pixviz.localizer import QueryGT, localize_prediction
-from pixviz.losses import reprojection_loss
-from pixviz.network import CONFIGS
-from pixviz.pnp import PnPConfig
-from pixviz.prediction import Prediction
-from pixviz.scene import load_scene
-from pixviz.selection import SelectConfig
+from pixviz.core.localizer import QueryGT, localize_prediction
+from pixviz.core.losses import reprojection_loss
+from pixviz.core.network import CONFIGS
+from pixviz.core.pnp import PnPConfig
+from pixviz.core.prediction import Prediction
+from pixviz.core.selection import SelectConfig
+from pixviz.data.geometry import project
+from pixviz.data.scene import load_scene
+from pixviz.runs.comparison import run_compare
+from pixviz.runs.localize_split import LocalizeConfig, open_localizer
 from pixviz.synth import generate
 from pixviz.synth.config import preset
-from pixviz.train_config import preset as train_preset
+from pixviz.train import loop as trainer
+from pixviz.train.coord_eval import cell_ground_truth, coord_errors
+from pixviz.train.dataset import TrainingSet
+from pixviz.train.presets import preset as train_preset
 
 K1 = -0.15
 STRIDE = 8

@@ -8,14 +8,14 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from pixviz import trainer
-from pixviz.checkpoint import load_checkpoint, read_checkpoint
-from pixviz.dataset import AugmentConfig, TrainingSet
-from pixviz.fastmap.buffer import build_buffer
-from pixviz.fastmap.head import HeadFit, clamp_px, fit_head, mapping_loss
-from pixviz.fastmap.recipe import head_network
-from pixviz.network import build_model, get_config, patch_at, unfold_patches
-from pixviz.scene import load_scene
+from pixviz.core.checkpoint import load_checkpoint, read_checkpoint
+from pixviz.core.network import build_model, get_config, patch_at, unfold_patches
+from pixviz.data.scene import load_scene
+from pixviz.train import loop as trainer
+from pixviz.train.buffer_mapping import head_network
+from pixviz.train.dataset import AugmentConfig, TrainingSet
+from pixviz.train.head_fit import HeadFit, clamp_px, fit_head, mapping_loss
+from pixviz.train.pixel_buffer import build_buffer
 
 
 def _cell_centres(h, w, stride):
@@ -151,7 +151,7 @@ def test_train_mapping_buffer_writes_a_checkpoint_that_reloads_with_its_head(tin
 
 def test_lazy_head_coordinates_equal_the_dense_forward():
     """pixselect runs the head on its few hundred cells only; those coordinates must be the dense ones."""
-    from pixviz.inference import predict
+    from pixviz.core.inference import predict
 
     torch.manual_seed(0)
     model = build_model(get_config("tiny").replace(head_width=16, head_layers=2), np.array([1.0, 2.0, 3.0]), 5.0)
@@ -167,7 +167,7 @@ def test_lazy_head_coordinates_equal_the_dense_forward():
 
 
 def test_standardized_head_takes_the_buffer_statistics_and_round_trips(scene, tiny_scene, tmp_path):
-    from pixviz.checkpoint import save_checkpoint
+    from pixviz.core.checkpoint import save_checkpoint
 
     torch.manual_seed(0)
     conf = dataclasses.replace(trainer.preset("tiny"), mapping="buffer", head_width=32, head_layers=2,

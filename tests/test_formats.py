@@ -4,11 +4,11 @@ import numpy as np
 import pycolmap
 import pytest
 
-from pixviz.errors import PixvizError
-from pixviz.formats import cambridge, colmap, nvm
-from pixviz.geometry import Pose, project, quat_to_rotmat
-from pixviz.images import write_image
-from pixviz.scene import load_scene
+from pixviz.data.formats import cambridge, colmap, nvm
+from pixviz.data.geometry import Pose, project, quat_to_rotmat
+from pixviz.data.images import write_image
+from pixviz.data.scene import load_scene
+from pixviz.util.errors import PixvizError
 
 from .helpers import FORMATS, TEMPLE, run_cli
 

@@ -11,9 +11,9 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from pixviz.errors import PixvizError
-from pixviz.formats import cambridge, nvm, splits
-from pixviz.scene import load_scene
+from pixviz.data.formats import cambridge, nvm, splits
+from pixviz.data.scene import load_scene
+from pixviz.util.errors import PixvizError
 
 from .helpers import FORMATS, TEMPLE
 
@@ -129,9 +129,9 @@ def model_with_points(tmp_path_factory):
     import numpy as np
     import pycolmap
 
-    from pixviz.formats.colmap import write_model
-    from pixviz.geometry import project
-    from pixviz.scene import build_reconstruction
+    from pixviz.data.formats.colmap import write_model
+    from pixviz.data.geometry import project
+    from pixviz.data.scene import build_reconstruction
 
     scene = load_scene(TEMPLE)
     names = scene.names[:3]

@@ -3,8 +3,17 @@ import numpy as np
 import pycolmap
 import pytest
 
-from pixviz.geometry import (Pose, calibration_matrix, opencv_dist_coeffs, pose_error, project, quat_to_rotmat,
-                             rotmat_to_quat, umeyama, unproject)
+from pixviz.data.geometry import (
+    Pose,
+    calibration_matrix,
+    opencv_dist_coeffs,
+    pose_error,
+    project,
+    quat_to_rotmat,
+    rotmat_to_quat,
+    umeyama,
+    unproject,
+)
 
 
 def random_rotation(rng):

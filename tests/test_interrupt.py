@@ -6,7 +6,7 @@ import subprocess
 import sys
 import time
 
-from pixviz.checkpoint import read_checkpoint
+from pixviz.core.checkpoint import read_checkpoint
 
 from .helpers import run_cli
 
@@ -26,7 +26,7 @@ def test_sigkill_during_training_then_resume(tiny_scene, tmp_path):
                 try:
                     it = read_checkpoint(ckpt)["iteration"]
                 except Exception:  # noqa: BLE001 - must never happen: the file is replaced atomically
-                    raise AssertionError("a half-written checkpoint was visible")
+                    raise AssertionError("a half-written checkpoint was visible") from None
                 if it >= 30:
                     proc.send_signal(signal.SIGKILL)
                     killed_at = it
@@ -50,12 +50,12 @@ def test_localize_rerun_gives_the_same_results(tiny_scene):
     """What a killed and re-run `pixviz localize` relies on: the same inputs give the same results."""
     import torch
 
-    from pixviz.localize import localize_all
-    from pixviz.localizer import Localizer
-    from pixviz.network import build_model
-    from pixviz.pnp import PnPConfig
-    from pixviz.scene import load_scene
-    from pixviz.selection import SelectConfig
+    from pixviz.core.localizer import Localizer
+    from pixviz.core.network import build_model
+    from pixviz.core.pnp import PnPConfig
+    from pixviz.core.selection import SelectConfig
+    from pixviz.data.scene import load_scene
+    from pixviz.runs.localize_split import localize_all
 
     torch.manual_seed(0)
     model = build_model("tiny").eval()

@@ -6,13 +6,13 @@ import numpy as np
 import pycolmap
 import pytest
 
-from pixviz.errors import PixvizError
-from pixviz.evaluate import summarize
-from pixviz.geometry import Pose, unproject
-from pixviz.localizer import Prediction, QueryGT, localize_prediction
-from pixviz.pnp import PnPConfig
-from pixviz.results import read_results, write_results
-from pixviz.selection import SelectConfig
+from pixviz.core.localizer import Prediction, QueryGT, localize_prediction
+from pixviz.core.pnp import PnPConfig
+from pixviz.core.selection import SelectConfig
+from pixviz.data.geometry import Pose, unproject
+from pixviz.runs.metrics import summarize
+from pixviz.runs.results import read_results, write_results
+from pixviz.util.errors import PixvizError
 
 from .helpers import run_cli
 
@@ -106,7 +106,7 @@ def test_eval_counts_failures_as_infinite():
 
 
 def test_compare_table_names_where_keypoints_fall():
-    from pixviz.compare import format_table
+    from pixviz.runs.comparison import format_table
 
     def table(**extra):
         rows = [{**r, **extra} for r in _rows()]
@@ -125,7 +125,7 @@ def test_compare_table_names_where_keypoints_fall():
 
 
 def test_paired_claim_tells_a_real_ordering_from_noise():
-    from pixviz.compare import format_table, paired_claim
+    from pixviz.runs.comparison import format_table, paired_claim
 
     rng = np.random.default_rng(1)
     t_b = rng.lognormal(0.0, 1.0, 60)

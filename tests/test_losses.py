@@ -5,8 +5,15 @@ import math
 import pytest
 import torch
 
-from pixviz.losses import (coord_loss, keypoint_heatmap, peak_loss, project_points, reprojection_loss,
-                           sample_at, sim_loss)
+from pixviz.core.losses import (
+    coord_loss,
+    keypoint_heatmap,
+    peak_loss,
+    project_points,
+    reprojection_loss,
+    sample_at,
+    sim_loss,
+)
 
 
 def test_coord_loss_known_value_and_mask():
@@ -152,7 +159,7 @@ def test_gradcheck_sim_loss():
     ref = (torch.rand(1, 1, 6, 6) > 0.7).double()
     ref[..., :3, :3] = 0  # one all-zero patch
     for empty in ("zero", "ignore"):
-        assert torch.autograd.gradcheck(lambda p: sim_loss(p, ref, patch=3, empty=empty), (pred,))
+        assert torch.autograd.gradcheck(lambda p, empty=empty: sim_loss(p, ref, patch=3, empty=empty), (pred,))
 
 
 def test_gradcheck_peak_loss():

@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from pixviz.geometry import project
-from pixviz.mapping import MapConfig, _pairs
-from pixviz.scene import load_scene
+from pixviz.data.geometry import project
+from pixviz.data.scene import load_scene
+from pixviz.data.sfm import MapConfig, _pairs
 
 from .helpers import TEMPLE, run_cli, temple_subset
 

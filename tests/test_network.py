@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 import torch
 
-from pixviz.inference import cell_centers, input_size, predict, prepare_image
-from pixviz.losses import sample_at
-from pixviz.network import CONFIGS, NetConfig, PixSelectNet, count_parameters, get_config
+from pixviz.core.inference import cell_centers, input_size, predict, prepare_image
+from pixviz.core.losses import sample_at
+from pixviz.core.network import CONFIGS, NetConfig, PixSelectNet, count_parameters, get_config
 
 
 @pytest.mark.parametrize("name", ["tiny", "cpu"])

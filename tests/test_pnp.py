@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from pixviz.geometry import pose_error, project
-from pixviz.pnp import BACKENDS, PnPConfig, solve
+from pixviz.core.pnp import BACKENDS, PnPConfig, solve
+from pixviz.data.geometry import pose_error, project
 
 from .bundler import read_bundle
 from .helpers import KERMIT

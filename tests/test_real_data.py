@@ -3,10 +3,10 @@ image against that map with SIFT 2D-3D matching recovers its GT pose."""
 
 import pytest
 
-from pixviz.localizer import Localizer
-from pixviz.pnp import BACKENDS, PnPConfig
-from pixviz.scene import load_scene
-from pixviz.selection import SelectConfig
+from pixviz.core.localizer import Localizer
+from pixviz.core.pnp import BACKENDS, PnPConfig
+from pixviz.core.selection import SelectConfig
+from pixviz.data.scene import load_scene
 
 from .helpers import SACRE, run_cli
 

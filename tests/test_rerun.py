@@ -17,26 +17,25 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 import pytest
-
-from pixviz.geometry import unproject
-from pixviz.localizer import Localizer, Prediction
-from pixviz.pnp import PnPConfig
-from pixviz.scene import load_scene
-from pixviz.selection import SelectConfig
-
-from .helpers import ROOT, TEMPLE, run_cli, temple_subset, listening_addresses
-
 import rerun as rr  # noqa: E402  (a required dependency: a broken install must fail, not skip)
+
+from pixviz.core.localizer import Localizer, Prediction
+from pixviz.core.pnp import PnPConfig
+from pixviz.core.selection import SelectConfig
+from pixviz.data.geometry import unproject
+from pixviz.data.scene import load_scene
 from pixviz.rerun_log import LAYOUTS, RunRecorder, record_run  # noqa: E402
 from pixviz.rerun_log.common import GREEN, RED  # noqa: E402
 from pixviz.rerun_log.readback import read_recording  # noqa: E402
+
+from .helpers import ROOT, TEMPLE, listening_addresses, run_cli, temple_subset
 
 pytestmark = pytest.mark.skipif(not TEMPLE.is_dir(), reason="shared data (templeRing_colmap) not found")
 
 N_POINTS = 400
 GREEN_RGBA = (GREEN[0] << 24) | (GREEN[1] << 16) | (GREEN[2] << 8) | 255
 RED_RGBA = (RED[0] << 24) | (RED[1] << 16) | (RED[2] << 8) | 255
-from pixviz.browser import BROWSER_ARGS, CHROMIUM, screenshot  # noqa: E402
+from pixviz.util.browser import BROWSER_ARGS, CHROMIUM, screenshot  # noqa: E402
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -179,7 +178,7 @@ def test_rrd_verifies_with_the_rerun_cli(recorded):
 
 
 def test_scene_up_and_subsampling(small_scene):
-    from pixviz.rerun_log.scene import rotation_to_z, scene_up, subsample_points
+    from pixviz.rerun_log.static_scene import rotation_to_z, scene_up, subsample_points
 
     up = scene_up(small_scene)
     assert np.linalg.norm(up) == pytest.approx(1.0)
@@ -221,8 +220,8 @@ def test_recorder_single_strategy_layouts(small_scene, tmp_path):
 
 
 def test_training_logger_curves_and_probe(small_scene, tmp_path):
-    pytest.importorskip("pixviz.network")
-    from pixviz.network import build_model
+    pytest.importorskip("pixviz.core.network")
+    from pixviz.core.network import build_model
     from pixviz.rerun_log.training import training_hook
 
     model = build_model("tiny", np.zeros(3), 0.1)
@@ -248,9 +247,9 @@ def test_training_logger_curves_and_probe(small_scene, tmp_path):
 
 
 def _tiny_checkpoint(scene_root: Path, out: Path) -> Path:
-    pytest.importorskip("pixviz.checkpoint")
-    from pixviz.checkpoint import save_checkpoint
-    from pixviz.network import build_model
+    pytest.importorskip("pixviz.core.checkpoint")
+    from pixviz.core.checkpoint import save_checkpoint
+    from pixviz.core.network import build_model
 
     scene = load_scene(scene_root)
     model = build_model("tiny", np.zeros(3), 0.1)
@@ -420,7 +419,7 @@ def depth_oracle(scene, name: str, *, stride: int = 16, noise: float = 0.01, see
 
 
 def test_synthetic_scene_upright_record_and_dense_probe(tiny_scene, tmp_path):
-    from pixviz.rerun_log.scene import scene_up
+    from pixviz.rerun_log.static_scene import scene_up
     from pixviz.rerun_log.training import Probe
 
     scene = load_scene(tiny_scene)

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from pixviz.selection import SelectConfig, dense_grid, nms_maxima, select
+from pixviz.core.selection import SelectConfig, dense_grid, nms_maxima, select
 
 
 def blobs(h=40, w=60, peaks=((10, 10, 0.9), (10, 14, 0.8), (30, 40, 0.75), (20, 50, 0.6), (35, 5, 0.3))):

@@ -6,12 +6,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pixviz.checkpoint import load_checkpoint
-from pixviz.defaults import SHIPPED
-from pixviz.localizer import localize_prediction
-from pixviz.pnp import PnPConfig
-from pixviz.scene import Scene, build_reconstruction
-from pixviz.selection import SelectConfig
+from pixviz.core.checkpoint import load_checkpoint
+from pixviz.core.localizer import localize_prediction
+from pixviz.core.pnp import PnPConfig
+from pixviz.core.selection import SelectConfig
+from pixviz.data.scene import Scene, build_reconstruction
+from pixviz.runs.defaults import SHIPPED
 
 CKPT = SHIPPED["default"]
 pytestmark = pytest.mark.skipif(not CKPT.is_file(), reason=f"no shipped checkpoint at {CKPT}")
@@ -37,8 +37,8 @@ def test_shipped_checkpoint_fits_the_default_scene():
 
 
 def test_shipped_checkpoint_localizes(tiny_scene):
-    from pixviz.inference import predict
-    from pixviz.scene import load_scene
+    from pixviz.core.inference import predict
+    from pixviz.data.scene import load_scene
 
     model, _ = load_checkpoint(CKPT)
     scene = load_scene(tiny_scene)

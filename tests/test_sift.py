@@ -5,12 +5,12 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pixviz.errors import PixvizError
-from pixviz.localizer import Localizer
-from pixviz.pnp import PnPConfig
-from pixviz.scene import load_scene
-from pixviz.selection import SelectConfig
-from pixviz.sift import load_sift_map
+from pixviz.core.localizer import Localizer
+from pixviz.core.pnp import PnPConfig
+from pixviz.core.selection import SelectConfig
+from pixviz.core.sift import load_sift_map
+from pixviz.data.scene import load_scene
+from pixviz.util.errors import PixvizError
 
 from .helpers import TEMPLE, run_cli, temple_subset
 

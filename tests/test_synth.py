@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from pixviz.geometry import project, unproject
-from pixviz.scene import load_scene
+from pixviz.data.geometry import project, unproject
+from pixviz.data.scene import load_scene
 from pixviz.synth import generate
 from pixviz.synth.config import SynthConfig, preset
 from pixviz.synth.world import World
@@ -178,7 +178,7 @@ def test_mapped_points_reproject_and_match_the_depth(tiny_scene):
 
 
 def test_points_on_facades_not_on_occluders_or_trees(tiny_scene):
-    from pixviz.semantics import semantic_shares
+    from pixviz.data.semantics import semantic_shares
 
     sh = semantic_shares(load_scene(tiny_scene))
     pts, pix = sh["points"], sh["pixels"]
@@ -295,7 +295,7 @@ def test_demo_scene_cache_is_reused_only_when_made_with_the_current_settings(tin
                                                                                capsys):
     import shutil
 
-    from pixviz import defaults
+    from pixviz.runs import defaults
 
     monkeypatch.setenv("PIXVIZ_HOME", str(tmp_path))
     cached = defaults.scene_dir("tiny", 0)

@@ -1,7 +1,6 @@
 """Training end to end on a small mapped scene: losses fall, checkpoints, resume, wrong scene, DDP, the CLI."""
 
 import dataclasses
-import importlib
 import os
 import pickle
 import socket
@@ -11,16 +10,16 @@ import numpy as np
 import pytest
 import torch
 
-from pixviz.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
-from pixviz.coord_eval import coord_errors, scene_coord_error
-from pixviz.dataset import TrainingSet, make_sample
-from pixviz.errors import PixvizError
-from pixviz.geometry import Pose
-from pixviz.inference import predict
-from pixviz.losses import project_points
-from pixviz.network import CONFIGS, PixSelectNet
-from pixviz.scene import load_scene
-from pixviz import trainer
+from pixviz.core.checkpoint import load_checkpoint, read_checkpoint, save_checkpoint
+from pixviz.core.inference import predict
+from pixviz.core.losses import project_points
+from pixviz.core.network import CONFIGS, PixSelectNet
+from pixviz.data.geometry import Pose
+from pixviz.data.scene import load_scene
+from pixviz.train import loop as trainer
+from pixviz.train.coord_eval import coord_errors, scene_coord_error
+from pixviz.train.dataset import TrainingSet, make_sample
+from pixviz.util.errors import PixvizError
 
 from .helpers import run_cli, temple_subset
 
@@ -32,7 +31,8 @@ def scene_dir(request, tmp_path_factory):
         return Path(request.getfixturevalue("tiny_scene"))
     except pytest.FixtureLookupError:
         pass
-    from pixviz.mapping import MapConfig, main as map_main
+    from pixviz.data.sfm import MapConfig
+    from pixviz.data.sfm import main as map_main
 
     src = temple_subset(tmp_path_factory.mktemp("temple6_src"), n_train=6, n_test=2)
     out = tmp_path_factory.mktemp("temple6") / "mapped"
@@ -256,8 +256,8 @@ def test_scene_coord_error_against_gt_depth(scene_dir, tmp_path):
     """Test images with depth maps: the GT of an output cell is the back-projection of its centre pixel."""
     import shutil
 
-    from pixviz.geometry import unproject
-    from pixviz.inference import cell_centers, input_size
+    from pixviz.core.inference import cell_centers, input_size
+    from pixviz.data.geometry import unproject
 
     src = load_scene(scene_dir)
     dst = tmp_path / "with_depth"
@@ -292,7 +292,7 @@ def test_scene_coord_error_against_gt_depth(scene_dir, tmp_path):
 
 
 def test_heatmap_branch_gets_its_own_schedule_in_stage_two():
-    from pixviz.trainer import heatmap_learning_rate, learning_rate
+    from pixviz.train.loop import heatmap_learning_rate, learning_rate
 
     conf = dataclasses.replace(trainer.preset("cpu"), iters_3d=1000, iters_joint=500, lr=1e-3, warmup=50)
     # stage 1: the heatmap branch is frozen; its rate follows the global schedule
@@ -308,7 +308,7 @@ def test_heatmap_branch_gets_its_own_schedule_in_stage_two():
 
 
 def test_bf16_autocast_keeps_float32_outputs_and_agrees_with_fp32(scene_dir):
-    from pixviz.trainer import compute_losses, make_batch
+    from pixviz.train.loop import compute_losses, make_batch
 
     data = TrainingSet(load_scene(scene_dir), CONFIGS["tiny"])
     conf = tiny()

@@ -12,21 +12,18 @@ import urllib.request
 from pathlib import Path
 
 import numpy as np
-import pytest
-
-from pixviz.errors import PixvizError
-
-from .helpers import ROOT, run_cli
-
 import plotly  # noqa: E402,F401  (required dependencies: a broken install must fail, not skip)
+import pytest
 import viser  # noqa: E402,F401
 
-from pixviz.viewer.app import ViewerApp, is_loopback  # noqa: E402
+from pixviz.rerun_log.serve import free_port  # noqa: E402
+from pixviz.util.browser import BROWSER_ARGS, CHROMIUM, screenshot  # noqa: E402
+from pixviz.util.errors import PixvizError
+from pixviz.viewer.debugger import ViewerApp, is_loopback  # noqa: E402
 from pixviz.viewer.export import safe_export_dir  # noqa: E402
 from pixviz.viewer.oracle import OracleLocalizer, make_wall_scene  # noqa: E402
 
-from pixviz.browser import BROWSER_ARGS, CHROMIUM, screenshot  # noqa: E402
-from pixviz.rerun_log.serve import free_port  # noqa: E402
+from .helpers import ROOT, run_cli
 
 
 def http_ok(url: str) -> bool:
@@ -95,9 +92,9 @@ def test_strategy_change_moves_the_selected_estimate(app):
 def test_settings_reuse_cached_network_outputs(app, wall):
     runs = CountingOracle.runs
     assert runs == len(wall.test_names)  # the split pass ran the "network" once per query
-    for k, (th, nms, kps, pnp, reproj, it) in enumerate([(0.3, 1, 100, "pycolmap", 2.0, 200),
-                                                         (0.6, 3, 50, "poselib", 8.0, 50),
-                                                         (0.5, 2, 400, "opencv", 4.0, 1000)]):
+    for th, nms, kps, pnp, reproj, it in [(0.3, 1, 100, "pycolmap", 2.0, 200),
+                                          (0.6, 3, 50, "poselib", 8.0, 50),
+                                          (0.5, 2, 400, "opencv", 4.0, 1000)]:
         app.set_settings(threshold=th, nms=nms, max_kps=kps, pnp=pnp, reproj_threshold=reproj, iterations=it)
         r = app.results["A"]
         assert r.select.threshold == th and r.select.nms == nms and r.pnp.pnp == pnp and r.pnp.iterations == it
@@ -223,7 +220,7 @@ def test_send_to_rerun_writes_a_recording(app):
 
 
 def test_no_checkpoint_and_no_database_is_a_user_error(wall, tmp_path):
-    from pixviz.localizer import Localizer
+    from pixviz.core.localizer import Localizer
 
     with pytest.raises(PixvizError, match="nothing to localize with"):
         ViewerApp(wall, Localizer(wall, model=None), port=free_port(), export_dir=tmp_path)

@@ -19,14 +19,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pixviz import bench
-    from pixviz.errors import PixvizError
+    from pixviz.runs import benchmark
+    from pixviz.util.errors import PixvizError
 
     if (args.scene is None) != (args.ckpt is None):
         raise PixvizError("give both --scene and --ckpt, or neither")
     if args.repeats < 1 or args.max_queries < 1:
         raise PixvizError("--repeats and --max-queries must be at least 1")
-    b = bench.main(scene=args.scene, ckpt=args.ckpt, device=args.device, repeats=args.repeats,
+    b = benchmark.main(scene=args.scene, ckpt=args.ckpt, device=args.device, repeats=args.repeats,
                    max_queries=args.max_queries)
-    print(json.dumps(b, indent=2) if args.json else bench.format_report(b))
+    print(json.dumps(b, indent=2) if args.json else benchmark.format_report(b))
     return 0

@@ -10,7 +10,7 @@ from pixviz.commands.localize import add_localization_args, localization_config
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from pixviz.compare import DEFAULT_SETS
+    from pixviz.runs.comparison import DEFAULT_SETS
 
     p = sub.add_parser("compare", help="compare selection strategies on one scene", description=__doc__)
     p.add_argument("scene", type=Path)
@@ -23,14 +23,14 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pixviz import compare
-    from pixviz.errors import PixvizError
-    from pixviz.selection import STRATEGIES
+    from pixviz.core.selection import STRATEGIES
+    from pixviz.runs import comparison
+    from pixviz.util.errors import PixvizError
 
     sets = [s.strip() for s in args.sets.split(",") if s.strip()] if args.sets else None
     unknown = [s for s in sets or [] if s not in STRATEGIES]
     if unknown or sets == []:
         raise PixvizError(f"unknown strategy {unknown[0] if unknown else '(none)'}; choose from {', '.join(STRATEGIES)}")
-    result = compare.main(localization_config(args), args.scene, args.ckpt, sets=sets, out=args.out)
-    print(json.dumps(result, indent=2) if args.json else compare.format_table(result))
+    result = comparison.main(localization_config(args), args.scene, args.ckpt, sets=sets, out=args.out)
+    print(json.dumps(result, indent=2) if args.json else comparison.format_table(result))
     return 0

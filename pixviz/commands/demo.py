@@ -19,10 +19,10 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pixviz import compare, defaults, evaluate
-    from pixviz.localize import LocalizeConfig, localize_all, open_localizer, result_rows
-    from pixviz.results import write_results
-    from pixviz.scene import load_scene
+    from pixviz.data.scene import load_scene
+    from pixviz.runs import comparison, defaults, metrics
+    from pixviz.runs.localize_split import LocalizeConfig, localize_all, open_localizer, result_rows
+    from pixviz.runs.results import write_results
 
     scene_dir = defaults.ensure_scene(args.preset)
     ckpt = defaults.ensure_checkpoint(scene_dir, args.preset, retrain=args.retrain)
@@ -32,8 +32,8 @@ def run(args: argparse.Namespace) -> int:
     loc = open_localizer(scene, ckpt, device=conf.device)  # one localizer: the network runs once per image
     results = localize_all(loc, scene.test_names, conf.select, conf.pnp)
     write_results(runs / "results", result_rows(results, scene))
-    print(evaluate.format_summary(evaluate.main(runs / "results")))
-    print(compare.format_table(compare.run_compare(loc, conf, ckpt, out=runs / "compare")))
+    print(metrics.format_summary(metrics.main(runs / "results")))
+    print(comparison.format_table(comparison.run_compare(loc, conf, ckpt, out=runs / "compare")))
     rrd = _record(scene, loc, ckpt, runs / "run.rrd", conf)
     print(f"demo: scene {scene_dir}\ndemo: checkpoint {ckpt}\ndemo: results {runs / 'results'}")
     print(f"demo: Rerun recording {rrd} (open it with: .venv/bin/rerun {rrd})")
@@ -45,8 +45,8 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _record(scene, loc, ckpt: Path, out: Path, conf) -> Path:
-    from pixviz.checkpoint import read_checkpoint
-    from pixviz.rerun_log.record import record_run
+    from pixviz.core.checkpoint import read_checkpoint
+    from pixviz.rerun_log.recording import record_run
 
     record_run(out, scene, loc, scene.test_names, conf.select, conf.pnp, compare_with="dense",
                layout="inspect", history=read_checkpoint(ckpt).get("history", []),

@@ -15,8 +15,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pixviz import evaluate
+    from pixviz.runs import metrics
 
-    s = evaluate.main(args.results)
-    print(json.dumps(s, indent=2) if args.json else evaluate.format_summary(s))
+    s = metrics.main(args.results)
+    print(json.dumps(s, indent=2) if args.json else metrics.format_summary(s))
     return 0

@@ -15,8 +15,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pixviz import info
+    from pixviz.runs import scene_info
 
-    summary = info.main(args.scene)
-    print(json.dumps(summary, indent=2) if args.json else info.format_table(summary))
+    summary = scene_info.main(args.scene)
+    print(json.dumps(summary, indent=2) if args.json else scene_info.format_table(summary))
     return 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pixviz.config import add_dataclass_args, dataclass_from_args
+from pixviz.util.cliargs import add_dataclass_args, dataclass_from_args
 
 SELECT_OPTIONS = ["select", "threshold", "nms", "max_kps", "high_threshold", "low_score", "low_band", "dense_count"]
 PNP_OPTIONS = ["pnp", "reproj_threshold", "iterations", "confidence", "refine"]
@@ -13,8 +13,8 @@ PNP_OPTIONS = ["pnp", "reproj_threshold", "iterations", "confidence", "refine"]
 
 def add_localization_args(p: argparse.ArgumentParser) -> None:
     """The selection and PnP options shared by localize, compare, record and view."""
-    from pixviz.pnp import PnPConfig
-    from pixviz.selection import SelectConfig
+    from pixviz.core.pnp import PnPConfig
+    from pixviz.core.selection import SelectConfig
 
     add_dataclass_args(p, SelectConfig, only=SELECT_OPTIONS)
     add_dataclass_args(p, PnPConfig, only=PNP_OPTIONS)
@@ -22,9 +22,9 @@ def add_localization_args(p: argparse.ArgumentParser) -> None:
 
 
 def localization_config(args: argparse.Namespace):
-    from pixviz.localize import LocalizeConfig
-    from pixviz.pnp import PnPConfig
-    from pixviz.selection import SelectConfig
+    from pixviz.core.pnp import PnPConfig
+    from pixviz.core.selection import SelectConfig
+    from pixviz.runs.localize_split import LocalizeConfig
 
     return LocalizeConfig(select=dataclass_from_args(SelectConfig(), args), pnp=dataclass_from_args(PnPConfig(), args),
                           device=args.device)
@@ -40,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pixviz import localize
+    from pixviz.runs import localize_split
 
-    localize.main(localization_config(args), args.scene, args.ckpt, args.out)
+    localize_split.main(localization_config(args), args.scene, args.ckpt, args.out)
     return 0

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pixviz.config import add_dataclass_args, dataclass_from_args
+from pixviz.util.cliargs import add_dataclass_args, dataclass_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -14,15 +14,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scene", type=Path, help="scene folder")
     p.add_argument("--out", type=Path, default=None,
                    help="write the mapped scene to this folder (images linked) instead of into SCENE")
-    from pixviz.mapping import MapConfig
+    from pixviz.data.sfm import MapConfig
 
     add_dataclass_args(p, MapConfig)
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from pixviz import mapping
+    from pixviz.data import sfm
 
-    conf = dataclass_from_args(mapping.MapConfig(), args)
-    mapping.main(conf, args.scene, out_dir=args.out)
+    conf = dataclass_from_args(sfm.MapConfig(), args)
+    sfm.main(conf, args.scene, out_dir=args.out)
     return 0

@@ -16,9 +16,9 @@ from pixviz.commands.localize import add_localization_args, localization_config
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from pixviz.core.selection import STRATEGIES
     from pixviz.rerun_log.blueprints import LAYOUTS
-    from pixviz.rerun_log.scene import DEFAULT_MAX_POINTS
-    from pixviz.selection import STRATEGIES
+    from pixviz.rerun_log.static_scene import DEFAULT_MAX_POINTS
 
     p = sub.add_parser("record", help="write a Rerun recording of a localization run", description=__doc__)
     p.add_argument("scene", type=Path)
@@ -48,11 +48,11 @@ def pick(names: list[str], limit: int) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pixviz.checkpoint import read_checkpoint
-    from pixviz.errors import PixvizError
-    from pixviz.localize import open_localizer
-    from pixviz.rerun_log.record import record_run
-    from pixviz.scene import load_scene
+    from pixviz.core.checkpoint import read_checkpoint
+    from pixviz.data.scene import load_scene
+    from pixviz.rerun_log.recording import record_run
+    from pixviz.runs.localize_split import open_localizer
+    from pixviz.util.errors import PixvizError
 
     if args.out.suffix != ".rrd":
         raise PixvizError("the output must be a .rrd file", path=args.out)

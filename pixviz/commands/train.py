@@ -13,13 +13,11 @@ import argparse
 import dataclasses
 from pathlib import Path
 
-from pixviz.config import add_dataclass_args, dataclass_from_args
+from pixviz.util.cliargs import add_dataclass_args, dataclass_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from pixviz.train_config import TrainConfig
-
-    from pixviz.train_config import TRAIN_PRESETS
+    from pixviz.train.presets import TRAIN_PRESETS, TrainConfig
 
     base = TrainConfig()
     diffs = []
@@ -39,11 +37,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pixviz.train_config import preset
+    from pixviz.train.presets import preset
 
     base = preset(args.config)
     conf = dataclass_from_args(base, argparse.Namespace(**{k: v for k, v in vars(args).items() if k != "config"}))
-    from pixviz import trainer
+    from pixviz.train import loop as trainer
 
     try:
         out = trainer.main(conf, args.scene, args.out, resume=args.resume)

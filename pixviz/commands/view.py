@@ -11,7 +11,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from pixviz.errors import PixvizError
+from pixviz.util.errors import PixvizError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -45,9 +45,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def default_scene_and_checkpoint() -> tuple[Path, Path]:
-    """The embedded default scene and a checkpoint for it (made once; see :mod:`pixviz.defaults`)."""
+    """The embedded default scene and a checkpoint for it (made once; see :mod:`pixviz.runs.defaults`)."""
     try:
-        from pixviz import defaults
+        from pixviz.runs import defaults
     except ImportError:
         raise PixvizError("give a SCENE (and a CKPT): the embedded default is not available in this build") from None
     scene = defaults.ensure_scene("default")
@@ -56,11 +56,11 @@ def default_scene_and_checkpoint() -> tuple[Path, Path]:
 
 def open_app(scene_dir: Path, ckpt: Path | None, *, host: str = "127.0.0.1", port: int = 8080, device: str = "auto",
              rerun: bool = False, settings=None, export_dir: Path | None = None):
-    """Load the scene and checkpoint and start a :class:`~pixviz.viewer.app.ViewerApp` (not blocking)."""
-    from pixviz.localize import open_localizer
-    from pixviz.localizer import Localizer
-    from pixviz.scene import load_scene
-    from pixviz.viewer.app import ViewerApp
+    """Load the scene and checkpoint and start a :class:`~pixviz.viewer.debugger.ViewerApp` (not blocking)."""
+    from pixviz.core.localizer import Localizer
+    from pixviz.data.scene import load_scene
+    from pixviz.runs.localize_split import open_localizer
+    from pixviz.viewer.debugger import ViewerApp
 
     scene = load_scene(scene_dir)
     if ckpt is not None:

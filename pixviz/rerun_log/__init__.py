@@ -12,11 +12,11 @@
 
 from pixviz.rerun_log.blueprints import LAYOUTS, layout, write_layouts
 from pixviz.rerun_log.common import APP_ID, QUERY_TIMELINE, TRAIN_TIMELINE
-from pixviz.rerun_log.compare import log_compare_query
 from pixviz.rerun_log.query import QueryLogger, log_query
-from pixviz.rerun_log.record import RecordStats, RunRecorder, record_run
-from pixviz.rerun_log.scene import SceneLog, log_scene
+from pixviz.rerun_log.recording import RecordStats, RunRecorder, record_run
 from pixviz.rerun_log.serve import WebViewer
+from pixviz.rerun_log.side_by_side import log_compare_query
+from pixviz.rerun_log.static_scene import SceneLog, log_scene
 from pixviz.rerun_log.training import Probe, TrainingLogger, log_history, training_hook, training_logger
 
 __all__ = [

@@ -102,7 +102,7 @@ def pinhole(camera, *, color, plane_distance: float | None = None, line_width: f
     """``rr.Pinhole`` of a COLMAP camera (OpenCV axes: x right, y down, z forward)."""
     import rerun as rr
 
-    from pixviz.geometry import calibration_matrix
+    from pixviz.data.geometry import calibration_matrix
 
     return rr.Pinhole(image_from_camera=calibration_matrix(camera), resolution=[camera.width, camera.height],
                       camera_xyz=rr.ViewCoordinates.RDF, color=color, line_width=line_width,

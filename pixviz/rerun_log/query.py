@@ -1,8 +1,8 @@
 """Per-query logging on the ``query`` timeline: image, heatmap, keypoints, 3D points, GT and estimated cameras,
 scalars, and a visible failure.
 
-:func:`log_query` is also the viewer's "send to Rerun": it logs one :class:`~pixviz.localizer.QueryResult`
-(and optionally its network :class:`~pixviz.localizer.Prediction`) at one step of the timeline.
+:func:`log_query` is also the viewer's "send to Rerun": it logs one :class:`~pixviz.core.localizer.QueryResult`
+(and optionally its network :class:`~pixviz.core.localizer.Prediction`) at one step of the timeline.
 """
 
 from __future__ import annotations
@@ -12,8 +12,19 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from pixviz.rerun_log.common import (
-    GREEN, QUERY_TIMELINE, RED, SLOT_COLORS, SLOT_LINE_COLORS, YELLOW, camera_transform, fmt, heatmap_at_image_size,
-    jpeg, keypoint_colors, overlay, pinhole,
+    GREEN,
+    QUERY_TIMELINE,
+    RED,
+    SLOT_COLORS,
+    SLOT_LINE_COLORS,
+    YELLOW,
+    camera_transform,
+    fmt,
+    heatmap_at_image_size,
+    jpeg,
+    keypoint_colors,
+    overlay,
+    pinhole,
 )
 
 # Scalars logged per slot: entity path under /metrics -> (series name, how to read it from a result).

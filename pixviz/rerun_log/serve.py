@@ -27,7 +27,7 @@ import time
 import urllib.parse
 from pathlib import Path
 
-from pixviz.errors import PixvizError
+from pixviz.util.errors import PixvizError
 
 _logger = logging.getLogger(__name__)
 

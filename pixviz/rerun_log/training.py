@@ -2,7 +2,7 @@
 error over the iterations (timeline ``iteration``).
 
 :func:`training_logger` returns the trainer's ``on_step(iteration, stage, losses, model)`` callback;
-:func:`training_hook` is what ``pixviz train --rerun`` calls (see :func:`pixviz.trainer._rerun_hook`): it records
+:func:`training_hook` is what ``pixviz train --rerun`` calls (see :func:`pixviz.train.loop._rerun_hook`): it records
 to ``CKPT.rrd`` beside the checkpoint, with the ``training`` layout, and also streams to a running viewer when
 ``PIXVIZ_RERUN_URL`` holds its gRPC address (``rerun+http://127.0.0.1:9876/proxy``).
 :func:`log_history` logs a checkpoint's saved curve (what ``pixviz record`` adds to a localization recording).
@@ -69,7 +69,7 @@ class Probe:
 
     def coord_error(self, pred) -> np.ndarray:
         """Per output cell ``|predicted - GT|`` scene coordinate (NaN where GT is unknown)."""
-        from pixviz.geometry import unproject
+        from pixviz.data.geometry import unproject
 
         h, w = pred.heatmap_hw.shape
         coords = pred.coords_hw3.reshape(-1, 3).astype(np.float64)
@@ -167,7 +167,7 @@ class TrainingLogger:
         """Run the network on the probe image and log its heatmap and scene-coordinate error."""
         import rerun as rr
 
-        from pixviz.inference import predict
+        from pixviz.core.inference import predict
 
         pred = predict(model, self.probe.rgb)  # inference mode, on the model's device; leaves train mode alone
         self.rec.log("train/probe/heatmap", rr.Image(colormap(pred.heatmap_hw)))
@@ -198,7 +198,7 @@ def log_history(rec, history: list[dict]) -> int:
 
 def training_logger(rec, scene=None, *, probe_name: str | None = None, every: int = 1,
                     probe_every: int = 100) -> TrainingLogger:
-    """The ``on_step`` callback for :func:`pixviz.trainer.main`, logging into ``rec``."""
+    """The ``on_step`` callback for :func:`pixviz.train.loop.main`, logging into ``rec``."""
     probe = Probe.from_scene(scene, probe_name) if scene is not None else None
     return TrainingLogger(rec, probe, every=every, probe_every=probe_every)
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import pycolmap
 
-from pixviz.geometry import Pose
+from pixviz.data.geometry import Pose
 from pixviz.synth.config import SynthConfig
 from pixviz.synth.world import BUILDINGS, LAWNS, TREES, WALK_BOX
 

@@ -28,10 +28,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pixviz import __version__, progress
-from pixviz.errors import PixvizError
-from pixviz.io_utils import atomic_write_text, is_writable_dir
+from pixviz import __version__
 from pixviz.synth.config import PRESETS, SynthConfig, preset  # noqa: F401  (re-exported)
+from pixviz.util import progress
+from pixviz.util.atomic_io import atomic_write_text, is_writable_dir
+from pixviz.util.errors import PixvizError
 
 _logger = logging.getLogger(__name__)
 
@@ -60,8 +61,8 @@ def render_scene(conf: SynthConfig, root: Path) -> dict:
     Returns:
         The metadata written to ``synth.json``.
     """
-    from pixviz.formats.splits import write_split
-    from pixviz.scene import build_reconstruction, write_scene_model
+    from pixviz.data.formats.splits import write_split
+    from pixviz.data.scene import build_reconstruction, write_scene_model
     from pixviz.synth.cameras import make_camera, sequences
     from pixviz.synth.render import Renderer
     from pixviz.synth.world import World
@@ -181,11 +182,11 @@ def main(conf: SynthConfig, out: Path, *, overwrite: bool = False) -> Path:
     try:
         render_scene(conf, tmp)
         if conf.map:
-            from pixviz import mapping
+            from pixviz.data import sfm
 
-            mconf = mapping.MapConfig(matcher=conf.matcher, num_neighbors=conf.num_neighbors,
+            mconf = sfm.MapConfig(matcher=conf.matcher, num_neighbors=conf.num_neighbors,
                                       max_num_features=conf.max_num_features)
-            mapping.main(mconf, tmp)
+            sfm.main(mconf, tmp)
         _swap_in(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

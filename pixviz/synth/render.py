@@ -18,7 +18,7 @@ import pycolmap
 from embreex import rtcore_scene
 from embreex.mesh_construction import TriangleMesh
 
-from pixviz.geometry import Pose
+from pixviz.data.geometry import Pose
 from pixviz.synth.world import AMBIENT, DIFFUSE, SKY, SUN, FrameParams, Geometry, World
 
 CLOUD_HEIGHT = 1000.0  # metres above the camera: the cloud layer

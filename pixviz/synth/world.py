@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import trimesh
 
-from pixviz.geometry import Pose
+from pixviz.data.geometry import Pose
 from pixviz.synth import textures as tx
 from pixviz.synth.config import SynthConfig
 
@@ -250,7 +250,7 @@ class World:
 
         # Crowns: an irregular, fixed shape that sways a little per image.
         self._crowns = []
-        for k, (x, y, r, zc) in enumerate(TREES):
+        for x, y, r, zc in TREES:
             sph = trimesh.creation.icosphere(subdivisions=2)
             v = sph.vertices.copy()
             bumps = 1.0 + 0.18 * np.sin(v @ rng.normal(size=(3, 4)) * 2.5 + rng.uniform(0, 6, 4)).sum(1) / 2

@@ -1,6 +1,6 @@
 """The interactive debugger (``pixviz view`` / ``python app.py``) on Viser.
 
-- :class:`~pixviz.viewer.app.ViewerApp`: the server, 3D scene, 2D panels, live controls, figures; its
+- :class:`~pixviz.viewer.debugger.ViewerApp`: the server, 3D scene, 2D panels, live controls, figures; its
   properties (``selected``, ``results``, ``split_results``, ``last_update_ms``...) and methods (``select``,
   ``step``, ``set_settings``, ``wait_split``, ``export``, ``send_to_rerun``, ``stop``) drive it from code.
 - :mod:`.compute`: localization on cached network outputs, the result cache and the split-wide runner.
@@ -15,7 +15,7 @@ __all__ = ["Engine", "Settings", "SplitRunner", "ViewerApp"]
 
 def __getattr__(name):
     if name == "ViewerApp":  # viser is imported only when the app is used
-        from pixviz.viewer.app import ViewerApp
+        from pixviz.viewer.debugger import ViewerApp
 
         return ViewerApp
     raise AttributeError(name)

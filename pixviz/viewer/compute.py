@@ -1,6 +1,6 @@
 """The viewer's computing side: localization on cached network outputs, a result cache, the split-wide runner.
 
-Everything here runs without Viser: :class:`Engine` wraps a :class:`~pixviz.localizer.Localizer` (which keeps the
+Everything here runs without Viser: :class:`Engine` wraps a :class:`~pixviz.core.localizer.Localizer` (which keeps the
 network outputs per image), memoizes results per ``(query, selection, PnP)`` and turns every error into a failed
 result; :class:`SplitRunner` re-localizes the whole test split in a background thread whenever the settings
 change, dropping stale work as soon as newer settings arrive.
@@ -17,10 +17,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from pixviz.localizer import Localizer, QueryResult
-from pixviz.localizer import failed_result as localizer_failed_result
-from pixviz.pnp import BACKENDS, PnPConfig
-from pixviz.selection import STRATEGIES, SelectConfig
+from pixviz.core.localizer import Localizer, QueryResult
+from pixviz.core.localizer import failed_result as localizer_failed_result
+from pixviz.core.pnp import BACKENDS, PnPConfig
+from pixviz.core.selection import STRATEGIES, SelectConfig
 
 _logger = logging.getLogger(__name__)
 
@@ -94,8 +94,8 @@ class Engine:
 
     def strategies(self) -> list[str]:
         """The strategies this localizer can run: the heatmap ones need a network, ``sift`` a mapping database."""
-        from pixviz.mapping import DATABASE_NAME
-        from pixviz.selection import HEATMAP_STRATEGIES
+        from pixviz.core.selection import HEATMAP_STRATEGIES
+        from pixviz.data.sfm import DATABASE_NAME
 
         out = list(HEATMAP_STRATEGIES) if self.has_network else []
         if (self.scene.root / DATABASE_NAME).is_file():

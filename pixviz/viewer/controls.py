@@ -8,7 +8,7 @@ from collections.abc import Callable
 
 import viser
 
-from pixviz.pnp import BACKENDS, PnPConfig
+from pixviz.core.pnp import BACKENDS, PnPConfig
 from pixviz.viewer.compute import Settings
 
 STRATEGY_HINTS = {

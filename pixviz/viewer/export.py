@@ -9,7 +9,7 @@ import re
 from pathlib import Path
 from typing import Any
 
-from pixviz.errors import PixvizError
+from pixviz.util.errors import PixvizError
 
 _SAFE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 
@@ -46,10 +46,10 @@ def write_export(out: Path, *, scene, query: str, settings: dict, results: dict,
         figures: name -> plotly figure.
         split: label -> {query: QueryResult} of the test split.
     """
-    from pixviz.images import write_image
-    from pixviz.io_utils import atomic_write_text
-    from pixviz.localize import result_rows
-    from pixviz.results import write_results
+    from pixviz.data.images import write_image
+    from pixviz.runs.localize_split import result_rows
+    from pixviz.runs.results import write_results
+    from pixviz.util.atomic_io import atomic_write_text
 
     out.mkdir(parents=True, exist_ok=True)
     written: list[Path] = []

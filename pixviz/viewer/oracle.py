@@ -2,7 +2,7 @@
 
 :func:`make_wall_scene` writes a scene folder: a wavy textured wall seen by a row of pinhole cameras (train and
 test split), its SfM points, rendered images, GT depth and semantics (``sky``, ``facade``, ``car``).
-:class:`OracleLocalizer` is a :class:`~pixviz.localizer.Localizer` whose "network" returns the exact scene
+:class:`OracleLocalizer` is a :class:`~pixviz.core.localizer.Localizer` whose "network" returns the exact scene
 coordinates at each output cell, corrupted by noise and a share of outliers, and a heatmap that is high where the
 coordinates are good: so every strategy, threshold and PnP setting behaves as it would on a real network, and
 the last test query is made hard on purpose (mostly outliers, an uninformative heatmap).
@@ -16,9 +16,9 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from pixviz.geometry import Pose, unproject
-from pixviz.localizer import Localizer, Prediction
-from pixviz.scene import Scene, build_reconstruction, load_scene, write_scene_model
+from pixviz.core.localizer import Localizer, Prediction
+from pixviz.data.geometry import Pose, unproject
+from pixviz.data.scene import Scene, build_reconstruction, load_scene, write_scene_model
 
 WIDTH, HEIGHT, FOCAL = 320, 240, 250.0
 STRIDE = 8
@@ -81,7 +81,7 @@ def _labels(P: np.ndarray) -> np.ndarray:
 def make_wall_scene(root: str | Path, *, n_train: int = 14, n_test: int = 7, n_points: int = 4000,
                     seed: int = 0) -> Scene:
     """Write the wall scene into ``root`` (COLMAP text model, images, depth, semantics) and load it."""
-    from pixviz.images import write_image
+    from pixviz.data.images import write_image
 
     root = Path(root)
     (root / "images").mkdir(parents=True, exist_ok=True)

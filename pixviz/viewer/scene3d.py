@@ -13,8 +13,8 @@ import cv2
 import numpy as np
 import viser
 
-from pixviz.geometry import Pose, calibration_matrix, rotmat_to_quat
-from pixviz.localizer import QueryResult
+from pixviz.core.localizer import QueryResult
+from pixviz.data.geometry import Pose, calibration_matrix, rotmat_to_quat
 from pixviz.viewer import colors
 
 MAX_POINTS = 300_000  # SfM points sent to the browser

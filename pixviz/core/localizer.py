@@ -1,0 +1,283 @@
+"""One image in, one result out: network outputs (cached), keypoint selection, PnP-RANSAC, errors, diagnostics.
+
+The network runs once per image; re-selection and re-running PnP with other settings reuse its outputs
+(:class:`Localizer` keeps them), which is what makes the viewer's controls live.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pycolmap
+
+from pixviz.core.pnp import MIN_POINTS, PnPConfig, solve
+from pixviz.core.prediction import Prediction
+from pixviz.core.selection import SelectConfig, select
+from pixviz.data.geometry import Pose, pose_error, unproject
+from pixviz.data.images import ImageReadError
+from pixviz.util.errors import PixvizError
+
+_logger = logging.getLogger(__name__)
+
+# Classes the paper expects PixSelect to avoid.
+UNRELIABLE_CLASSES = ("sky", "tree", "person", "car")
+DARK_LEVEL = 30  # max(R, G, B) below this counts as background (templeRing's black)
+
+
+@dataclass
+class QueryGT:
+    """What is known of a query beyond its image: GT pose, and for synthetic scenes depth and classes."""
+
+    pose: Pose | None = None
+    depth_HW: np.ndarray | None = None
+    semantics_HW: np.ndarray | None = None
+    class_names: dict[int, str] = field(default_factory=dict)
+    rgb_HW3: np.ndarray | None = None
+
+
+@dataclass
+class QueryResult:
+    name: str
+    status: str
+    pose: Pose | None
+    gt_pose: Pose | None
+    t_err: float
+    r_err_deg: float
+    cells_N: np.ndarray
+    uv_N2: np.ndarray
+    xyz_N3: np.ndarray
+    scores_N: np.ndarray
+    inlier_mask_N: np.ndarray
+    timings: dict[str, float]
+    select: SelectConfig
+    pnp: PnPConfig
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+    @property
+    def n_keypoints(self) -> int:
+        return len(self.cells_N)
+
+    @property
+    def n_inliers(self) -> int:
+        return int(self.inlier_mask_N.sum())
+
+    @property
+    def inlier_ratio(self) -> float:
+        return self.n_inliers / self.n_keypoints if self.n_keypoints else 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        def pose_json(p: Pose | None):
+            return None if p is None else {"qvec": p.qvec.tolist(), "tvec": p.t.tolist()}
+
+        def num(x: float):
+            return None if not np.isfinite(x) else float(x)
+
+        return {
+            "name": self.name,
+            "status": self.status,
+            "pose": pose_json(self.pose),
+            "gt_pose": pose_json(self.gt_pose),
+            "t_err": num(self.t_err),
+            "r_err_deg": num(self.r_err_deg),
+            "n_keypoints": self.n_keypoints,
+            "n_inliers": self.n_inliers,
+            "inlier_ratio": self.inlier_ratio,
+            "timings": {k: round(v, 4) for k, v in self.timings.items()},
+            "select": dataclasses.asdict(self.select),
+            "pnp": dataclasses.asdict(self.pnp),
+            **self.diagnostics,
+        }
+
+
+def _pixel_index(uv_N2: np.ndarray, h: int, w: int) -> tuple[np.ndarray, np.ndarray]:
+    # COLMAP convention: pixel (row i, col j) covers [j, j+1) x [i, i+1).
+    cols = np.clip(np.floor(uv_N2[:, 0]).astype(int), 0, w - 1)
+    rows = np.clip(np.floor(uv_N2[:, 1]).astype(int), 0, h - 1)
+    return rows, cols
+
+
+def diagnose(uv_N2: np.ndarray, xyz_N3: np.ndarray, inliers_N: np.ndarray, camera: pycolmap.Camera,
+             gt: QueryGT) -> dict[str, Any]:
+    """Why a query went as it did: 3D error of the keypoints against GT depth, share of keypoints per class."""
+    out: dict[str, Any] = {}
+    if not len(uv_N2):
+        return out
+    if gt.depth_HW is not None and gt.pose is not None:
+        h, w = gt.depth_HW.shape
+        rows, cols = _pixel_index(uv_N2, h, w)
+        d = gt.depth_HW[rows, cols].astype(np.float64)
+        valid = np.isfinite(d) & (d > 0)
+        err = np.full(len(uv_N2), np.nan)
+        if valid.any():
+            gt_xyz = unproject(camera, gt.pose, uv_N2[valid], d[valid])
+            err[valid] = np.linalg.norm(gt_xyz - xyz_N3[valid], axis=1)
+            out["median_3d_err"] = float(np.median(err[valid]))
+            if inliers_N.any() and valid[inliers_N].any():
+                out["median_3d_err_inliers"] = float(np.nanmedian(err[inliers_N]))
+        out["share_no_depth"] = float(1 - valid.mean())
+    if gt.semantics_HW is not None and gt.class_names:
+        h, w = gt.semantics_HW.shape
+        rows, cols = _pixel_index(uv_N2, h, w)
+        labels = gt.semantics_HW[rows, cols]
+        image_labels = gt.semantics_HW.ravel()
+        out["class_share"] = {n: float((labels == c).mean()) for c, n in gt.class_names.items()}
+        out["class_share_image"] = {n: float((image_labels == c).mean()) for c, n in gt.class_names.items()}
+        bad = [c for c, n in gt.class_names.items() if n in UNRELIABLE_CLASSES]
+        out["share_unreliable"] = float(np.isin(labels, bad).mean())
+        out["share_unreliable_image"] = float(np.isin(image_labels, bad).mean())
+    if gt.rgb_HW3 is not None:
+        h, w = gt.rgb_HW3.shape[:2]
+        rows, cols = _pixel_index(uv_N2, h, w)
+        dark = gt.rgb_HW3.max(axis=2) < DARK_LEVEL
+        out["share_dark"] = float(dark[rows, cols].mean())
+        out["share_dark_image"] = float(dark.mean())
+    return out
+
+
+def failed_result(name: str, sel: SelectConfig, pnp: PnPConfig, reason: str, *,
+                  gt_pose: Pose | None = None) -> QueryResult:
+    """A result with no keypoints and no pose that carries ``reason`` (``status == "failed: REASON"``)."""
+    empty = np.zeros(0)
+    return QueryResult(name, f"failed: {reason}", None, gt_pose, float("inf"), float("inf"), empty.astype(int),
+                       np.zeros((0, 2)), np.zeros((0, 3)), empty, empty.astype(bool),
+                       {"network": 0.0, "select": 0.0, "pnp": 0.0, "total": 0.0}, sel, pnp)
+
+
+def localize_prediction(pred: Prediction, camera: pycolmap.Camera, sel: SelectConfig, pnp: PnPConfig, *,
+                        name: str = "", gt: QueryGT | None = None) -> QueryResult:
+    """Select keypoints on a prediction and estimate the pose; a failure is a result, never an exception."""
+    gt = gt or QueryGT()
+    t0 = time.perf_counter()
+    heat = pred.heatmap_hw
+    cells = select(heat, sel)
+    uv = pred.uv_hw2.reshape(-1, 2)[cells].astype(np.float64)
+    xyz = pred.coords_at(cells).astype(np.float64)  # a coordinate head runs on these cells only
+    finite = np.isfinite(heat).all() and np.isfinite(xyz).all()
+    scores = heat.ravel()[cells].astype(np.float64)
+    if len(cells):  # keep only finite correspondences; non-finite ones are reported below when all are
+        keep = np.isfinite(xyz).all(1) & np.isfinite(uv).all(1)
+        cells, uv, xyz, scores = cells[keep], uv[keep], xyz[keep], scores[keep]
+    t_select = (time.perf_counter() - t0) * 1e3
+    if not finite and not len(cells):
+        res_status, pose, mask, t_pnp = "failed: non-finite output", None, np.zeros(0, bool), 0.0
+    else:
+        res = solve(uv, xyz, camera, pnp)
+        res_status, pose, mask, t_pnp = res.status, res.pose, res.inlier_mask, res.ms
+    t_err, r_err = (pose_error(pose, gt.pose) if pose is not None and gt.pose is not None
+                    else (float("inf"), float("inf")) if gt.pose is not None else (float("nan"), float("nan")))
+    return QueryResult(
+        name=name, status=res_status, pose=pose, gt_pose=gt.pose, t_err=t_err, r_err_deg=r_err,
+        cells_N=cells, uv_N2=uv, xyz_N3=xyz, scores_N=scores, inlier_mask_N=mask,
+        timings={"network": pred.network_ms, "select": t_select, "pnp": t_pnp,
+                 "total": pred.network_ms + t_select + t_pnp},
+        select=sel, pnp=pnp, diagnostics=diagnose(uv, xyz, mask, camera, gt),
+    )
+
+
+class Localizer:
+    """Localizes the images of a scene with a trained network, keeping each image's network outputs.
+
+    Args:
+        scene: The scene (cameras, GT poses, optional depth and semantics).
+        model: A loaded PixSelect network (see :func:`pixviz.core.checkpoint.load_checkpoint`).
+        device: Torch device string.
+        cache_size: How many images' network outputs to keep.
+    """
+
+    def __init__(self, scene, model, *, device: str = "cpu", cache_size: int = 512) -> None:
+        self.scene = scene
+        self.model = model
+        self.device = device
+        self.cache_size = cache_size
+        self._cache: dict[str, Prediction] = {}
+        self._gt: dict[str, QueryGT] = {}
+        self._sift = None
+        self._sift_cache: dict[str, dict] = {}
+
+    def prediction(self, name: str) -> Prediction:
+        """The network outputs for ``name`` (computed once)."""
+        if name not in self._cache:
+            from pixviz.core.inference import predict
+
+            pred = predict(self.model, self.scene.load_rgb(name), device=self.device)
+            if len(self._cache) >= self.cache_size:
+                self._cache.pop(next(iter(self._cache)))
+            self._cache[name] = pred
+        return self._cache[name]
+
+    def ground_truth(self, name: str) -> QueryGT:
+        if name not in self._gt:
+            s = self.scene
+            self._gt[name] = QueryGT(
+                pose=s.pose(name),
+                depth_HW=s.depth(name) if s.has_depth else None,
+                semantics_HW=s.semantics(name) if s.has_semantics else None,
+                class_names={c: v["name"] for c, v in s.semantic_classes.items()},
+                rgb_HW3=s.load_rgb(name),
+            )
+        return self._gt[name]
+
+    def localize(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
+        """Localize one image; any error inside becomes a failed result (a query never takes the run down)."""
+        try:
+            if sel.select == "sift":
+                return self._localize_sift(name, sel, pnp)
+            pred = self.prediction(name)
+            return localize_prediction(pred, self.scene.camera(name), sel, pnp, name=name, gt=self.ground_truth(name))
+        except ImageReadError as e:
+            return self._failed(name, sel, pnp, f"unreadable image ({e.message})")
+        except PixvizError:
+            raise  # a user error (no mapping database) concerns the whole run
+        except Exception as e:
+            _logger.exception("query %s", name)
+            return self._failed(name, sel, pnp, f"{type(e).__name__}: {e}")
+
+    def _failed(self, name: str, sel: SelectConfig, pnp: PnPConfig, reason: str) -> QueryResult:
+        return failed_result(name, sel, pnp, reason, gt_pose=self.scene.pose(name))
+
+    @property
+    def sift(self):
+        """The SIFT matcher of the ``sift`` strategy (descriptors loaded from the mapping database once)."""
+        if self._sift is None:
+            from pixviz.core.sift import SiftMatcher, load_sift_map
+
+            self._sift = SiftMatcher(load_sift_map(self.scene))
+        return self._sift
+
+    def sift_matches(self, name: str) -> dict:
+        """The query's SIFT 2D-3D matches (computed once per image, like the network outputs)."""
+        if name not in self._sift_cache:
+            gt = self.ground_truth(name)
+            if len(self._sift_cache) >= self.cache_size:
+                self._sift_cache.pop(next(iter(self._sift_cache)))
+            self._sift_cache[name] = self.sift.match(gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name))
+        return self._sift_cache[name]
+
+    def _localize_sift(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
+        gt = self.ground_truth(name)
+        m = self.sift_matches(name)
+        uv, xyz = m["uv_N2"], m["xyz_N3"]
+        camera = self.scene.camera(name)
+        if len(uv) < MIN_POINTS:
+            res_status, pose, mask, t_pnp = "failed: too few matches", None, np.zeros(len(uv), bool), 0.0
+        else:
+            r = solve(uv, xyz, camera, pnp)
+            res_status, pose, mask, t_pnp = r.status, r.pose, r.inlier_mask, r.ms
+        t_err, r_err = pose_error(pose, gt.pose) if pose is not None else (float("inf"), float("inf"))
+        features = m["extract_ms"] + m["match_ms"]
+        return QueryResult(
+            name=name, status=res_status, pose=pose, gt_pose=gt.pose, t_err=t_err, r_err_deg=r_err,
+            cells_N=m["feature_idx_N"], uv_N2=uv, xyz_N3=xyz, scores_N=m["scores_N"], inlier_mask_N=mask,
+            timings={"network": 0.0, "select": features, "extract": m["extract_ms"], "match": m["match_ms"],
+                     "pnp": t_pnp, "total": features + t_pnp},
+            select=sel, pnp=pnp, diagnostics=diagnose(uv, xyz, mask, camera, gt),
+        )

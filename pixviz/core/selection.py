@@ -1,0 +1,106 @@
+"""Keypoint selection on the predicted heatmap (at the network's output resolution).
+
+Strategies (``--select``):
+- ``pixselect``: non-maximum suppression (radius R cells), scores >= T, at most K: the method.
+- ``high``: the paper's set 1: the top K NMS maxima with score above 0.7.
+- ``low``: the paper's set 2: K cells that NMS suppressed, with scores around 0.4.
+- ``dense``: a uniform grid of 4800 cells regardless of the heatmap (what DSAC* and ACE use).
+- ``random``: K random cells (a control).
+- ``sift``: no network: SIFT matched to the map's descriptors (:mod:`pixviz.core.sift`); the localizer handles it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from scipy.ndimage import maximum_filter
+
+Strategy = Literal["pixselect", "high", "low", "dense", "random", "sift"]
+HEATMAP_STRATEGIES: tuple[str, ...] = ("pixselect", "high", "low", "dense", "random")
+STRATEGIES: tuple[str, ...] = (*HEATMAP_STRATEGIES, "sift")
+
+
+@dataclass(frozen=True)
+class SelectConfig:
+    """Selection settings."""
+
+    select: Strategy = "pixselect"
+    threshold: float = 0.5
+    # In output cells. 1 (a 3x3 window) suits the stride-8 `cpu` network, whose 240 x 320 input gives only 30 x 40
+    # cells: radius 2 there left <= ~50 maxima and 9-19 keypoints per image (README, "Localization").
+    nms: int = 1
+    max_kps: int = 400
+    high_threshold: float = 0.7
+    low_score: float = 0.4
+    low_band: float = 0.1
+    dense_count: int = 4800
+    seed: int = 0
+
+
+def nms_maxima(heatmap_hw: np.ndarray, radius: int) -> np.ndarray:
+    """Boolean mask of local maxima: cells equal to the maximum of their (2R+1)^2 window, and above 0."""
+    heat = np.nan_to_num(np.asarray(heatmap_hw, dtype=np.float32), nan=-1.0)
+    if radius <= 0:
+        return heat > 0
+    window = maximum_filter(heat, size=2 * radius + 1, mode="constant", cval=-np.inf)
+    mask = (heat == window) & (heat > 0)
+    # Plateaus (equal neighbours) would all survive: keep the first cell of each in raster order.
+    if mask.sum() > 1:
+        ys, xs = np.nonzero(mask)
+        keep = np.ones(len(ys), bool)
+        occupied = np.zeros_like(mask)
+        for k, (y, x) in enumerate(zip(ys, xs)):
+            y0, y1, x0, x1 = max(0, y - radius), y + radius + 1, max(0, x - radius), x + radius + 1
+            if occupied[y0:y1, x0:x1].any() and (heat[y0:y1, x0:x1][occupied[y0:y1, x0:x1]] == heat[y, x]).any():
+                keep[k] = False
+            else:
+                occupied[y, x] = True
+        mask = np.zeros_like(mask)
+        mask[ys[keep], xs[keep]] = True
+    return mask
+
+
+def _top(flat_idx: np.ndarray, scores: np.ndarray, k: int) -> np.ndarray:
+    order = np.argsort(-scores[flat_idx], kind="stable")
+    return flat_idx[order[:k]]
+
+
+def dense_grid(h: int, w: int, count: int) -> np.ndarray:
+    """Flat indices of a uniform grid of about ``count`` cells (all cells when there are fewer)."""
+    if h * w <= count:
+        return np.arange(h * w)
+    rows = max(1, int(round(np.sqrt(count * h / w))))
+    cols = max(1, int(round(count / rows)))
+    ys = np.floor((np.arange(rows) + 0.5) * h / rows).astype(int)
+    xs = np.floor((np.arange(cols) + 0.5) * w / cols).astype(int)
+    return (ys[:, None] * w + xs[None, :]).ravel()
+
+
+def select(heatmap_hw: np.ndarray, conf: SelectConfig) -> np.ndarray:
+    """Select cells of the heatmap.
+
+    Returns:
+        Flat indices into the (h, w) grid, best first for the score-based strategies.
+    """
+    heat = np.asarray(heatmap_hw, dtype=np.float32)
+    h, w = heat.shape
+    scores = np.nan_to_num(heat.ravel(), nan=-1.0)
+    rng = np.random.default_rng(conf.seed)
+    if conf.select in ("pixselect", "high", "low"):
+        maxima = nms_maxima(heat, conf.nms).ravel()
+    if conf.select == "pixselect":
+        return _top(np.flatnonzero(maxima & (scores >= conf.threshold)), scores, conf.max_kps)
+    if conf.select == "high":
+        return _top(np.flatnonzero(maxima & (scores > conf.high_threshold)), scores, conf.max_kps)
+    if conf.select == "low":
+        band = np.flatnonzero(~maxima & (np.abs(scores - conf.low_score) <= conf.low_band))
+        if len(band) > conf.max_kps:
+            band = np.sort(rng.choice(band, conf.max_kps, replace=False))
+        return band
+    if conf.select == "dense":
+        return dense_grid(h, w, conf.dense_count)
+    if conf.select == "random":
+        return np.sort(rng.choice(h * w, min(conf.max_kps, h * w), replace=False))
+    raise ValueError(f"unknown selection strategy {conf.select!r}")

@@ -1,0 +1,128 @@
+"""The classical anchor: structure-based localization with SIFT 2D-3D matching against the map.
+
+The map's 3D points carry the SIFT descriptors of their observations, read from the mapping database that
+``pixviz map`` keeps (``SCENE/database.db``). A query's SIFT features (pycolmap's extractor, the mapping settings)
+are matched to them with approximate nearest neighbours (FLANN k-d trees) and Lowe's ratio test, and the 2D-3D
+matches go to the same PnP backends as the learned strategies.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import pycolmap
+
+from pixviz.data.sfm import DATABASE_NAME, MapConfig
+from pixviz.util.errors import PixvizError
+
+_logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class SiftConfig:
+    ratio: float = 0.8
+    max_features: int = 8192
+    flann_checks: int = 64
+
+
+@dataclass
+class SiftMap:
+    """All observation descriptors of the map's points."""
+
+    descriptors_MD: np.ndarray  # float32, one row per observation
+    point_ids_M: np.ndarray
+    xyz_M3: np.ndarray
+
+    @property
+    def nbytes_uint8(self) -> int:
+        """What the descriptors take on disk as COLMAP stores them (uint8)."""
+        return int(self.descriptors_MD.shape[0] * self.descriptors_MD.shape[1])
+
+
+def load_sift_map(scene) -> SiftMap:
+    """Read the descriptors of every observation of every 3D point from ``SCENE/database.db``.
+
+    Raises:
+        PixvizError: when the scene has no mapping database (run ``pixviz map`` first).
+    """
+    db_path = scene.root / DATABASE_NAME
+    if not db_path.is_file():
+        raise PixvizError("no mapping database (database.db): run `pixviz map` on the scene first", path=db_path)
+    db = pycolmap.Database.open(db_path)
+    try:
+        descs, pids = [], []
+        for name in scene.train_names:
+            img = scene.image(name)
+            idx = np.array([k for k, p in enumerate(img.points2D) if p.has_point3D()], dtype=np.int64)
+            if not len(idx) or not db.exists_descriptors(img.image_id):
+                continue
+            d = np.asarray(db.read_descriptors(img.image_id).data)
+            if len(d) < len(img.points2D):
+                raise PixvizError(f"database descriptors of {name} do not match the model; re-run `pixviz map`",
+                                  path=db_path)
+            descs.append(d[idx])
+            pids.append(np.array([img.points2D[int(k)].point3D_id for k in idx], dtype=np.int64))
+    finally:
+        db.close()
+    if not descs:
+        raise PixvizError("the map has no 3D points with descriptors", path=db_path)
+    point_ids = np.concatenate(pids)
+    xyz = np.array([scene.reconstruction.points3D[int(i)].xyz for i in point_ids])
+    return SiftMap(np.concatenate(descs).astype(np.float32), point_ids, xyz)
+
+
+class SiftMatcher:
+    """Extracts SIFT on a query image and matches it to a :class:`SiftMap`."""
+
+    def __init__(self, sift_map: SiftMap, conf: SiftConfig = SiftConfig(), map_conf: MapConfig | None = None) -> None:
+        self.map = sift_map
+        self.conf = conf
+        opts = pycolmap.FeatureExtractionOptions()
+        map_conf = map_conf or MapConfig()
+        opts.max_image_size = map_conf.max_image_size
+        opts.sift.max_num_features = conf.max_features
+        opts.num_threads = 1
+        pycolmap.logging.minloglevel = 2  # no glog chatter on stderr
+        self._extractor = pycolmap.FeatureExtractor.create(opts, device=pycolmap.Device.cpu)
+        self._flann = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": conf.flann_checks})
+        self._flann.add([sift_map.descriptors_MD])
+        self._flann.train()
+
+    def features(self, rgb_HW3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Keypoints (N, 2) in pixels (COLMAP convention) and descriptors (N, 128) float32."""
+        gray = cv2.cvtColor(rgb_HW3, cv2.COLOR_RGB2GRAY)
+        kps, desc = self._extractor.extract_from_uint8_array(np.ascontiguousarray(gray))
+        uv = np.array([[k.x, k.y] for k in kps], dtype=np.float64).reshape(-1, 2)
+        return uv, np.asarray(desc.data, dtype=np.float32).reshape(-1, 128)
+
+    def match(self, rgb_HW3: np.ndarray) -> dict[str, np.ndarray | float]:
+        """2D-3D matches of a query image.
+
+        Returns:
+            ``uv_N2``, ``xyz_N3``, ``scores_N`` (1 - ratio), ``feature_idx_N``, and ``extract_ms``, ``match_ms``.
+        """
+        t0 = time.perf_counter()
+        uv, desc = self.features(rgb_HW3)
+        t1 = time.perf_counter()
+        keep_q, keep_m, score = [], [], []
+        if len(desc) and len(self.map.descriptors_MD) >= 2:
+            for m in self._flann.knnMatch(desc, k=2):
+                if len(m) == 2 and m[0].distance < self.conf.ratio * m[1].distance:
+                    keep_q.append(m[0].queryIdx)
+                    keep_m.append(m[0].trainIdx)
+                    score.append(1.0 - m[0].distance / max(m[1].distance, 1e-9))
+        q, mi = np.array(keep_q, dtype=np.int64), np.array(keep_m, dtype=np.int64)
+        # One match per 3D point: keep the most distinctive.
+        if len(q):
+            order = np.argsort(-np.array(score))
+            _, first = np.unique(self.map.point_ids_M[mi[order]], return_index=True)
+            sel = order[np.sort(first)]
+            q, mi, score = q[sel], mi[sel], list(np.array(score)[sel])
+        t2 = time.perf_counter()
+        return {"uv_N2": uv[q] if len(q) else np.zeros((0, 2)), "xyz_N3": self.map.xyz_M3[mi] if len(mi) else np.zeros((0, 3)),
+                "scores_N": np.array(score, dtype=np.float64), "feature_idx_N": q,
+                "extract_ms": (t1 - t0) * 1e3, "match_ms": (t2 - t1) * 1e3}

@@ -1,0 +1,270 @@
+"""``pixviz map``: the sparse SfM model of a posed image set, with pycolmap.
+
+SIFT on the CPU, matching (exhaustive, sequential, or pairs from the poses), triangulation with the known poses
+held fixed, then filtering by reprojection error and track length. Only train images contribute 3D points; the
+test images stay in the model with their poses and no observations.
+"""
+
+from __future__ import annotations
+
+import itertools
+import logging
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import pycolmap
+
+from pixviz.data.scene import Scene, build_reconstruction, load_scene, write_scene_model
+from pixviz.util import progress
+from pixviz.util.atomic_io import is_writable_dir
+from pixviz.util.errors import PixvizError
+
+_logger = logging.getLogger(__name__)
+
+Matcher = Literal["exhaustive", "sequential", "poses"]
+DATABASE_NAME = "database.db"
+
+
+@dataclass
+class MapConfig:
+    """Settings of the mapping step."""
+
+    matcher: Matcher = "exhaustive"
+    max_image_size: int = 1600
+    max_num_features: int = 8192
+    # "sequential": each image is matched with the next `overlap` images by name order.
+    overlap: int = 10
+    # "poses": each image is matched with its `num_neighbors` nearest train images by camera centre among those
+    # whose viewing directions differ by less than `max_view_angle` degrees.
+    num_neighbors: int = 20
+    max_view_angle: float = 60.0
+    max_reproj_error: float = 2.0
+    min_track_length: int = 2
+    min_tri_angle: float = 1.5
+    num_threads: int = -1
+    # Seed of the two-view geometric verification (RANSAC): the same images give the same map.
+    seed: int = 0
+
+
+PRESETS: dict[str, MapConfig] = {"default": MapConfig()}
+
+
+@dataclass
+class MapReport:
+    model_dir: Path
+    n_images: int
+    n_points3D: int
+    mean_track_length: float
+    mean_reproj_error: float
+    n_filtered: int
+
+
+def _pairs(scene: Scene, names: list[str], conf: MapConfig) -> list[tuple[str, str]]:
+    if conf.matcher == "exhaustive":
+        return list(itertools.combinations(names, 2))
+    if conf.matcher == "sequential":
+        return [(a, b) for i, a in enumerate(names) for b in names[i + 1 : i + 1 + conf.overlap]]
+    centers = scene.centers(names)
+    dirs = np.array([scene.pose(n).R[2] for n in names])
+    dist = np.linalg.norm(centers[:, None] - centers[None], axis=2)
+    cosang = dirs @ dirs.T
+    dist[cosang < np.cos(np.radians(conf.max_view_angle))] = np.inf
+    np.fill_diagonal(dist, np.inf)
+    pairs: set[tuple[str, str]] = set()
+    for i in range(len(names)):
+        for j in np.argsort(dist[i])[: conf.num_neighbors]:
+            if np.isfinite(dist[i, j]):
+                pairs.add((names[min(i, j)], names[max(i, j)]))
+    return sorted(pairs)
+
+
+def _train_reconstruction(scene: Scene) -> pycolmap.Reconstruction:
+    rec = scene.reconstruction
+    cams = {cid: pycolmap.Camera(model=c.model.name, width=c.width, height=c.height, params=np.asarray(c.params))
+            for cid, c in rec.cameras.items()}
+    images = [(scene.image(n).image_id, n, scene.image(n).camera_id, scene.pose(n)) for n in scene.train_names]
+    used = {cam for _, _, cam, _ in images}
+    return build_reconstruction({k: v for k, v in cams.items() if k in used}, images)
+
+
+def _write_database(db_path: Path, rec: pycolmap.Reconstruction) -> None:
+    # The database carries the scene's own camera/image ids and intrinsics, so that triangulation uses them.
+    db = pycolmap.Database.open(db_path)
+    try:
+        for cam in rec.cameras.values():
+            db.write_camera(cam, use_camera_id=True)
+        for rig in rec.rigs.values():
+            db.write_rig(rig, use_rig_id=True)
+        for frame in rec.frames.values():
+            db.write_frame(frame, use_frame_id=True)
+        for img in rec.images.values():
+            db.write_image(img, use_image_id=True)
+    finally:
+        db.close()
+
+
+def _threads(conf: MapConfig) -> int:
+    return conf.num_threads if conf.num_threads > 0 else (os.cpu_count() or 1)
+
+
+def build_map(scene: Scene, conf: MapConfig, work_dir: Path) -> tuple[pycolmap.Reconstruction, MapReport]:
+    """Extract, match and triangulate the train images of ``scene`` in ``work_dir`` (which keeps the database)."""
+    names = scene.train_names
+    if len(names) < 2:
+        raise PixvizError(f"mapping needs at least 2 train images, the scene has {len(names)}", path=scene.root)
+    for n in names:
+        if not scene.image_path(n).is_file():
+            raise PixvizError("image file not found", path=scene.image_path(n))
+    pycolmap.logging.minloglevel = 2
+    rec = _train_reconstruction(scene)
+    db_path = work_dir / DATABASE_NAME
+    _write_database(db_path, rec)
+
+    ext = pycolmap.FeatureExtractionOptions()
+    ext.num_threads = _threads(conf)
+    ext.max_image_size = conf.max_image_size
+    ext.sift.max_num_features = conf.max_num_features
+    chunk = 8
+    with progress.bar(total=len(names), desc="map: SIFT", unit="img") as pbar:
+        for i in range(0, len(names), chunk):
+            pycolmap.extract_features(db_path, scene.image_dir, image_names=names[i : i + chunk],
+                                      extraction_options=ext, device=pycolmap.Device.cpu)
+            pbar.update(len(names[i : i + chunk]))
+
+    pairs = _pairs(scene, names, conf)
+    mo = pycolmap.FeatureMatchingOptions()
+    mo.num_threads = _threads(conf)
+    verify = pycolmap.TwoViewGeometryOptions()
+    verify.ransac.random_seed = conf.seed
+    pairs_file = work_dir / "pairs.txt"
+    chunk = 200
+    with progress.bar(total=len(pairs), desc=f"map: match ({conf.matcher})", unit="pair") as pbar:
+        for i in range(0, len(pairs), chunk):
+            pairs_file.write_text("".join(f"{a} {b}\n" for a, b in pairs[i : i + chunk]))
+            po = pycolmap.ImportedPairingOptions()
+            po.match_list_path = str(pairs_file)
+            pycolmap.match_image_pairs(db_path, matching_options=mo, pairing_options=po, verification_options=verify,
+                                       device=pycolmap.Device.cpu)
+            pbar.update(len(pairs[i : i + chunk]))
+
+    opts = pycolmap.IncrementalPipelineOptions()
+    opts.triangulation.min_angle = conf.min_tri_angle
+    opts.num_threads = _threads(conf)
+    opts.random_seed = conf.seed
+    tri_dir = work_dir / "triangulated"
+    tri_dir.mkdir(exist_ok=True)
+    with progress.bar(total=1, desc="map: triangulate", unit="step") as pbar:
+        tri = pycolmap.triangulate_points(rec, db_path, scene.image_dir, tri_dir, options=opts)
+        pbar.update(1)
+
+    n_before = tri.num_points3D()
+    _filter_observations(tri, conf)
+    report = MapReport(
+        model_dir=Path(),
+        n_images=tri.num_reg_images(),
+        n_points3D=tri.num_points3D(),
+        mean_track_length=float(tri.compute_mean_track_length()) if tri.num_points3D() else 0.0,
+        mean_reproj_error=float(tri.compute_mean_reprojection_error()) if tri.num_points3D() else 0.0,
+        n_filtered=n_before - tri.num_points3D(),
+    )
+    return tri, report
+
+
+def _filter_observations(rec: pycolmap.Reconstruction, conf: MapConfig) -> None:
+    """Drop every observation reprojecting worse than ``max_reproj_error``, then points with short tracks."""
+    for img_id, img in rec.images.items():
+        idx = [k for k, p in enumerate(img.points2D) if p.has_point3D()]
+        if not idx:
+            continue
+        uv = np.array([img.points2D[k].xy for k in idx])
+        xyz = np.array([rec.points3D[img.points2D[k].point3D_id].xyz for k in idx])
+        cam = rec.cameras[img.camera_id]
+        X_cam = xyz @ img.cam_from_world().rotation.matrix().T + img.cam_from_world().translation
+        proj = np.asarray(cam.img_from_cam(np.ascontiguousarray(X_cam), check_cheirality=False))
+        err = np.linalg.norm(proj - uv, axis=1)
+        bad = ~(err <= conf.max_reproj_error) | (X_cam[:, 2] <= 0)
+        for k in np.asarray(idx)[bad]:
+            pid = img.points2D[int(k)].point3D_id
+            if rec.points3D[pid].track.length() <= 2:
+                rec.delete_point3D(pid)  # deleting one of two observations leaves no point
+            else:
+                rec.delete_observation(img_id, int(k))
+    for pid in [pid for pid, p in rec.points3D.items() if p.track.length() < conf.min_track_length]:
+        rec.delete_point3D(pid)
+    rec.update_point_3d_errors()
+
+
+def _with_test_images(scene: Scene, tri: pycolmap.Reconstruction) -> pycolmap.Reconstruction:
+    """Add the scene's non-train images (pose only, no observations) to the triangulated model."""
+    for name in scene.names:
+        if name in scene.train_names:
+            continue
+        src = scene.image(name)
+        if src.camera_id not in tri.cameras:
+            c = scene.camera(name)
+            cam = pycolmap.Camera(model=c.model.name, width=c.width, height=c.height, params=np.asarray(c.params))
+            cam.camera_id = src.camera_id
+            tri.add_camera_with_trivial_rig(cam)
+        img = pycolmap.Image(name=name, camera_id=src.camera_id, image_id=src.image_id)
+        tri.add_image_with_trivial_frame(img, src.cam_from_world())
+    return tri
+
+
+def _prepare_out(scene: Scene, out: Path) -> None:
+    """Make ``out`` a scene folder that shares the source's images (symlink) and split files."""
+    out.mkdir(parents=True, exist_ok=True)
+    for sub in ("images", "depth", "semantics"):
+        src = scene.image_dir if sub == "images" else scene.root / sub
+        dst = out / sub
+        if src.is_dir() and not dst.exists():
+            dst.symlink_to(src.resolve(), target_is_directory=True)
+    for f in ("train.txt", "test.txt"):
+        if (scene.root / f).is_file() and not (out / f).exists():
+            shutil.copyfile(scene.root / f, out / f)
+    if scene.kind == "cambridge" and not (out / "train.txt").exists():
+        from pixviz.data.formats.splits import write_split
+
+        write_split(out / "train.txt", scene.train_names)
+        write_split(out / "test.txt", scene.test_names)
+
+
+def main(conf: MapConfig, scene_dir: Path, *, out_dir: Path | None = None) -> Path:
+    """Map ``scene_dir`` and write the model to ``OUT/sparse/0`` (``OUT`` defaults to the scene folder).
+
+    The database (SIFT keypoints, descriptors, matches) is kept as ``OUT/database.db``.
+
+    Returns:
+        The folder of the written model.
+    """
+    scene = load_scene(scene_dir)
+    out = Path(out_dir) if out_dir is not None else scene.root
+    if out_dir is None and not is_writable_dir(scene.root):
+        raise PixvizError("scene folder is not writable; pass --out DIR to write the mapped scene elsewhere",
+                          path=scene.root)
+    if out_dir is not None:
+        if out.resolve() == scene.root.resolve():
+            out_dir = None
+        elif out.exists() and any(out.iterdir()) and not (out / "sparse").exists():
+            raise PixvizError("output folder exists and is not a scene folder; choose an empty one", path=out)
+    with tempfile.TemporaryDirectory(prefix="pixviz-map-") as tmp:
+        tri, report = build_map(scene, conf, Path(tmp))
+        full = _with_test_images(scene, tri)
+        if out_dir is not None:
+            _prepare_out(scene, out)
+        model_dir = write_scene_model(out, full)
+        from pixviz.util.atomic_io import atomic_write
+
+        atomic_write(out / DATABASE_NAME, lambda p: shutil.copyfile(Path(tmp) / DATABASE_NAME, p))
+    report.model_dir = model_dir
+    _logger.info("mapped %s", model_dir)
+    print(
+        f"map: {report.n_images} train images, {report.n_points3D} points "
+        f"(filtered {report.n_filtered}), mean track length {report.mean_track_length:.2f}, "
+        f"mean reprojection error {report.mean_reproj_error:.3f} px -> {model_dir}"
+    )
+    return model_dir

@@ -1,0 +1,88 @@
+"""The embedded default: the synthetic scene and a checkpoint for it, made (or found) on first use.
+
+Everything lives under ``$PIXVIZ_HOME`` (default ``~/.cache/pixviz``): ``scenes/``, ``checkpoints/``, ``runs/``.
+A checkpoint shipped in ``examples/`` for the default scene is used when its scene fingerprint matches;
+otherwise the ``cpu`` config is trained once, with progress, and cached.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from pathlib import Path
+from typing import Literal
+
+from pixviz.util.errors import PixvizError
+
+_logger = logging.getLogger(__name__)
+
+Preset = Literal["tiny", "default"]
+REPO = Path(__file__).resolve().parents[2]
+SHIPPED = {"default": REPO / "examples" / "pixselect_default_cpu.pt", "tiny": REPO / "examples" / "pixselect_tiny.pt"}
+TRAIN_CONFIG = {"default": "cpu", "tiny": "tiny"}
+
+
+def home() -> Path:
+    return Path(os.environ.get("PIXVIZ_HOME") or Path.home() / ".cache" / "pixviz").expanduser()
+
+
+def scene_dir(preset: Preset = "default", seed: int = 0) -> Path:
+    return home() / "scenes" / f"synth-{preset}-seed{seed}"
+
+
+def ensure_scene(preset: Preset = "default", seed: int = 0) -> Path:
+    """The synthetic scene of ``preset``, generated (rendered and mapped) if it is not there yet."""
+    import dataclasses
+    import json
+
+    from pixviz.synth import generate
+    from pixviz.synth.config import preset as synth_preset
+
+    conf = synth_preset(preset, seed=seed)
+    path = scene_dir(preset, seed)
+    if (path / "sparse" / "0").is_dir():
+        try:
+            made_with = json.loads((path / generate.META_FILE).read_text())["config"]
+        except (OSError, ValueError, KeyError, TypeError):
+            made_with = {}
+        # A scene cached by an older pixviz (other test walks, say) would silently give other figures: remake it.
+        changed = sorted(k for k, v in dataclasses.asdict(conf).items() if made_with.get(k) != v)
+        if not changed:
+            return path
+        print(f"demo: the cached scene in {path} was made with other settings ({', '.join(changed)}); remaking it")
+    else:
+        print(f"demo: generating the {preset} synthetic scene in {path} (once)")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return generate.main(conf, path, overwrite=path.exists())
+
+
+def _matches(ckpt: Path, scene) -> bool:
+    from pixviz.core.checkpoint import load_checkpoint
+
+    try:
+        load_checkpoint(ckpt, scene=scene)
+        return True
+    except PixvizError as e:
+        _logger.warning("not using %s: %s", ckpt, e)
+        return False
+
+
+def ensure_checkpoint(scene_path: Path, preset: Preset = "default", *, retrain: bool = False) -> Path:
+    """A checkpoint for the default scene: the shipped one when it fits, else one trained here (once)."""
+    from pixviz.data.scene import load_scene
+
+    scene = load_scene(scene_path)
+    shipped = SHIPPED[preset]
+    if not retrain and shipped.is_file() and _matches(shipped, scene):
+        return shipped
+    cached = home() / "checkpoints" / f"{scene_path.name}-{TRAIN_CONFIG[preset]}.pt"
+    if not retrain and cached.is_file() and _matches(cached, scene):
+        from pixviz.core.checkpoint import read_checkpoint
+
+        if read_checkpoint(cached).get("finished", True):
+            return cached
+    from pixviz.train import loop as trainer
+
+    print(f"demo: training the {TRAIN_CONFIG[preset]} network on {scene_path.name} -> {cached} (once)")
+    trainer.main(trainer.preset(TRAIN_CONFIG[preset]), scene_path, cached, resume=cached.is_file() and not retrain)
+    return cached

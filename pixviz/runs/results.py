@@ -1,0 +1,59 @@
+"""The results folder written by ``pixviz localize``: ``poses.txt`` and ``results.jsonl`` (SPEC.md)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from pixviz.util.atomic_io import atomic_write_text
+from pixviz.util.errors import PixvizError
+
+POSES = "poses.txt"
+RESULTS = "results.jsonl"
+REQUIRED = ("name", "status")
+
+
+def write_results(out_dir: Path, rows: list[dict[str, Any]]) -> Path:
+    """Write both files atomically (a killed run leaves the previous files or none, never half of one).
+
+    ``poses.txt`` has a line ``name qw qx qy qz tx ty tz`` per localized query; failed queries are only in
+    ``results.jsonl``, with their reason.
+    """
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out_dir / RESULTS, "".join(json.dumps(r, allow_nan=False) + "\n" for r in rows))
+    lines = []
+    for r in rows:
+        if r["status"] == "ok" and r.get("pose"):
+            q, t = r["pose"]["qvec"], r["pose"]["tvec"]
+            lines.append(f"{r['name']} " + " ".join(f"{v:.10g}" for v in (*q, *t)))
+    atomic_write_text(out_dir / POSES, "".join(line + "\n" for line in lines))
+    return out_dir
+
+
+def read_results(path: Path) -> list[dict[str, Any]]:
+    """Read ``results.jsonl`` (or a folder holding it).
+
+    Raises:
+        PixvizError: naming file and line for anything that is not a result object.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / RESULTS
+    if not path.is_file():
+        raise PixvizError("results not found (expected results.jsonl or a folder with it)", path=path)
+    rows = []
+    for lineno, line in enumerate(path.read_text(encoding="utf-8", errors="replace").splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except json.JSONDecodeError as e:
+            raise PixvizError(f"not JSON ({e.msg})", path=path, line=lineno) from None
+        if not isinstance(row, dict) or any(k not in row for k in REQUIRED):
+            raise PixvizError(f"a result needs the fields {', '.join(REQUIRED)}", path=path, line=lineno)
+        rows.append(row)
+    if not rows:
+        raise PixvizError("no results in the file", path=path)
+    return rows

@@ -1,0 +1,138 @@
+"""Buffer mapping end to end (``pixviz train --mapping buffer``): frozen network, pixel buffer, coordinate head.
+
+1. The frozen network: ``encoder_from`` (a checkpoint, e.g. one trained on another scene), else the preset's
+   network trained end to end into ``out`` first (:func:`pixviz.train.loop.main`; resumable as ever).
+2. A network of the same shape plus a :class:`~pixviz.core.network.CoordHead` (``head_width`` ...), run at
+   ``buffer_height``: everything but the head is copied from step 1 and frozen, the heatmap branch included.
+3. :func:`~pixviz.train.pixel_buffer.build_buffer`, then :func:`~pixviz.train.head_fit.fit_head`; ``out`` is rewritten
+   atomically with the head (stage ``head``), its curve appended to the end-to-end one, and the minutes of each
+   phase in ``extra["mapping_minutes"]``. An interrupted head fit starts again from the buffer on ``--resume``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from pixviz.core.checkpoint import check_scene, model_from_checkpoint, read_checkpoint, save_checkpoint
+from pixviz.core.network import NetConfig, PixSelectNet
+from pixviz.data.scene import load_scene
+from pixviz.train.dataset import TrainingSet
+from pixviz.train.head_fit import fit_head
+from pixviz.train.pixel_buffer import build_buffer
+from pixviz.train.presets import TrainConfig
+from pixviz.util.errors import PixvizError
+
+_logger = logging.getLogger(__name__)
+
+
+def head_network(base: PixSelectNet, conf: TrainConfig) -> PixSelectNet:
+    """``base``'s weights, frozen, plus a fresh coordinate head (the only trainable part)."""
+    net_conf = base.conf.replace(head_width=conf.head_width, head_layers=conf.head_layers, head_patch=conf.head_patch,
+                                 head_features=conf.head_features, head_standardize=conf.head_standardize,
+                                 input_height=conf.buffer_height or base.conf.input_height)
+    torch.manual_seed(conf.seed)
+    model = PixSelectNet(net_conf, base.coord_mean.clone(), float(base.coord_scale))
+    state = {k: v for k, v in base.state_dict().items() if not k.startswith("coord_head.")}
+    missing, unexpected = model.load_state_dict(state, strict=False)
+    assert not unexpected and all(k.startswith("coord_head.") for k in missing), (missing, unexpected)
+    for name, p in model.named_parameters():
+        p.requires_grad_(name.startswith("coord_head."))
+    return model
+
+
+def _frozen_base(conf: TrainConfig, scene, scene_dir: Path, out: Path, resume: bool,
+                 net_conf: NetConfig | None) -> tuple[PixSelectNet, dict, float]:
+    """Step 1: the network to freeze, its checkpoint dict, and the minutes spent training it here."""
+    from pixviz.train import loop as trainer
+
+    if conf.encoder_from:
+        src = Path(conf.encoder_from)
+        data = read_checkpoint(src)
+        if data.get("scene_fingerprint") != scene.fingerprint():
+            _logger.warning("%s was trained on another scene: its heatmap branch is that scene's", src)
+        return model_from_checkpoint(data, src), data, 0.0
+    t0 = time.perf_counter()
+    trainer.main(dataclasses.replace(conf, mapping="end2end"), scene_dir, out, resume=resume, net_conf=net_conf)
+    data = read_checkpoint(out)
+    return model_from_checkpoint(data, out), data, (time.perf_counter() - t0) / 60.0
+
+
+def probe(model: PixSelectNet, scene, names: list[str]) -> dict[str, float]:
+    """Test scene-coordinate error at SfM pixels and median pose error (pixselect, dense; default settings) on
+    ``names``: a point of the training curve."""
+    import numpy as np
+
+    from pixviz.core.localizer import Localizer
+    from pixviz.core.pnp import PnPConfig
+    from pixviz.core.selection import SelectConfig
+    from pixviz.train.coord_eval import scene_coord_error
+
+    was_training = model.training
+    model.eval()
+    try:
+        out = {"test_coord_err": scene_coord_error(model, scene, names)}
+        loc = Localizer(scene, model)
+        for strategy in ("pixselect", "dense"):
+            t = [loc.localize(n, SelectConfig(select=strategy), PnPConfig()).t_err for n in names]
+            out[f"test_t_err_{strategy}"] = float(np.median(t))
+    finally:
+        model.train(was_training)
+    return out
+
+
+def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
+         net_conf: NetConfig | None = None) -> Path:
+    """Map ``scene_dir`` into the checkpoint ``out`` (see the module doc); returns ``out``."""
+    out = Path(out)
+    scene = load_scene(scene_dir)
+    if resume and out.is_file():
+        ck = read_checkpoint(out)
+        check_scene(ck, scene, out)
+        if ck.get("stage") == "head" and ck.get("finished"):
+            print(f"pixviz train: {out} is mapped already (head fitted)", file=sys.stderr)
+            return out
+        if ck.get("stage") == "head":  # an unfinished head: the frozen network is in it, fit the head anew
+            conf = dataclasses.replace(conf, encoder_from=str(out))
+    torch.set_num_threads(conf.num_threads if conf.num_threads > 0 else max(1, torch.get_num_threads()))
+    base, base_ck, e2e_min = _frozen_base(conf, scene, scene_dir, out, resume, net_conf)
+    model = head_network(base, conf)
+    t0 = time.perf_counter()
+    data = TrainingSet(scene, model.conf)
+    try:
+        buf = build_buffer(model, data, scene, passes=conf.buffer_passes, cells=conf.buffer_cells,
+                           aug=conf.augment_config(), seed=conf.seed)
+    except ValueError as e:
+        raise PixvizError(str(e)) from None
+    buffer_min = (time.perf_counter() - t0) / 60.0
+    print(f"pixviz train: buffer of {len(buf):,} pixels ({int(buf.has_xyz_N.sum()):,} at SfM points, "
+          f"{buf.nbytes / 1e9:.2f} GB) in {buffer_min:.1f} min", file=sys.stderr)
+    t1 = time.perf_counter()
+    on_log = None
+    if conf.head_eval_every > 0 and scene.has_depth and scene.test_names:
+        names = scene.test_names[::4]
+
+        def on_log(it: int, entry: dict) -> None:
+            if it % conf.head_eval_every == 0 or it == conf.head_iters:
+                entry.update(probe(model, scene, names))
+                _logger.info("head %d: %s", it, entry)
+                print(f"pixviz train: head step {it}: test coordinate error {entry['test_coord_err']:.3f}, "
+                      f"median t pixselect {entry['test_t_err_pixselect']:.3f}, dense "
+                      f"{entry['test_t_err_dense']:.3f} ({entry['minutes']:.1f} min)", file=sys.stderr)
+    history = fit_head(model, buf, conf.head_fit(), on_log=on_log)
+    head_min = history[-1]["minutes"] if history else (time.perf_counter() - t1) / 60.0
+    del buf
+    extra = dict(base_ck.get("extra") or {})
+    minutes = dict(extra.get("mapping_minutes") or {})
+    minutes.update({"end2end": e2e_min or minutes.get("end2end", 0.0), "buffer": buffer_min, "head": head_min})
+    extra["mapping_minutes"] = minutes
+    extra["encoder_from"] = conf.encoder_from
+    save_checkpoint(out, model, scene_fingerprint=scene.fingerprint(), iteration=conf.head_iters, stage="head",
+                    finished=True, train_config=dataclasses.asdict(conf),
+                    history=list(base_ck.get("history") or []) + history, scene_root=str(scene.root), extra=extra)
+    return out
