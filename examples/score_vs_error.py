@@ -44,8 +44,8 @@ def main() -> None:
         has_depth = np.isfinite(err)
         if has_depth.sum() > 2:
             rho.append(spearmanr(score[has_depth], err[has_depth]).statistic)
-        high = select(pred.heatmap_hw, SelectConfig(select="high"))
-        low = select(pred.heatmap_hw, SelectConfig(select="low"))
+        high = select(pred.heatmap_hw, SelectConfig(strategy="high"))
+        low = select(pred.heatmap_hw, SelectConfig(strategy="low"))
         for cells, out in ((high, err_high), (low, err_low)):
             if np.isfinite(err[cells]).any():
                 out.append(np.nanmedian(err[cells]))

@@ -29,7 +29,7 @@ def test_bad_images_fail_one_by_one(tiny_scene, tmp_path):
     missing.unlink()
 
     loc = Localizer(scene, build_model("tiny").eval())
-    results = {r.name: r for r in localize_all(loc, scene.test_names, SelectConfig(select="dense"), PnPConfig())}
+    results = {r.name: r for r in localize_all(loc, scene.test_names, SelectConfig(strategy="dense"), PnPConfig())}
     assert len(results) == len(scene.test_names)  # the run went on past every bad image
     for n, why in zip(names, ["truncated", "empty", "truncated", None, None, "not found"]):
         r = results[n]

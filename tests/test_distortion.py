@@ -90,7 +90,7 @@ def test_pnp_on_exact_coordinates_recovers_distorted_poses(pair):
     cam0 = scene.camera(scene.test_names[0])
     pinhole = pycolmap.Camera(model="PINHOLE", width=cam0.width, height=cam0.height,
                               params=[cam0.params[0], cam0.params[0], cam0.params[1], cam0.params[2]])
-    sel = SelectConfig(select="dense")
+    sel = SelectConfig(strategy="dense")
     errs, errs_pinhole = [], []
     for name in scene.test_names:
         pred = _oracle_prediction(scene, name)

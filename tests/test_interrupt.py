@@ -64,6 +64,6 @@ def test_localize_rerun_gives_the_same_results(tiny_scene):
     runs = []
     for _ in range(2):
         loc = Localizer(scene, model)  # a fresh process would start with no caches either
-        rows = [r.to_json() for r in localize_all(loc, names, SelectConfig(select="dense"), PnPConfig())]
+        rows = [r.to_json() for r in localize_all(loc, names, SelectConfig(strategy="dense"), PnPConfig())]
         runs.append([{k: v for k, v in row.items() if k != "timings"} for row in rows])
     assert runs[0] == runs[1]

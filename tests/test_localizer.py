@@ -42,7 +42,7 @@ POSE = Pose.look_at([1.0, -0.5, 0.2], [0.0, 0.0, 6.0], up=(0, -1, 0))
 @pytest.mark.parametrize("strategy", ["pixselect", "high", "low", "dense", "random"])
 def test_oracle_prediction_recovers_pose(strategy):
     pred, _ = oracle(POSE, noise=0.005, outliers=0.3)
-    sel = SelectConfig(select=strategy, threshold=0.3, nms=1, max_kps=200, low_band=0.2)
+    sel = SelectConfig(strategy=strategy, threshold=0.3, nms=1, max_kps=200, low_band=0.2)
     res = localize_prediction(pred, CAM, sel, PnPConfig(), name="q", gt=QueryGT(pose=POSE))
     assert res.ok, res.status
     assert res.t_err < 0.05 and res.r_err_deg < 0.5
@@ -50,7 +50,7 @@ def test_oracle_prediction_recovers_pose(strategy):
     assert set(res.timings) == {"network", "select", "pnp", "total"}
     row = res.to_json()
     json.dumps(row, allow_nan=False)
-    assert row["status"] == "ok" and len(row["pose"]["qvec"]) == 4 and row["select"]["select"] == strategy
+    assert row["status"] == "ok" and len(row["pose"]["qvec"]) == 4 and row["select"]["strategy"] == strategy
 
 
 def test_nothing_passes_threshold_is_a_failed_result():
@@ -77,7 +77,7 @@ def test_diagnostics_against_gt_depth_and_classes():
     sem = np.ones((H, W), np.uint8)
     sem[:, : W // 4] = 0
     gt = QueryGT(pose=POSE, depth_HW=depth, semantics_HW=sem, class_names={0: "sky", 1: "facade"})
-    res = localize_prediction(pred, CAM, SelectConfig(select="dense"), PnPConfig(), gt=gt)
+    res = localize_prediction(pred, CAM, SelectConfig(strategy="dense"), PnPConfig(), gt=gt)
     d = res.diagnostics
     assert d["median_3d_err"] < 0.02  # agrees with GT depth (read at the nearest pixel, half a pixel off)
     assert d["class_share"]["sky"] == pytest.approx(0.25, abs=0.03) and d["share_unreliable"] == d["class_share"]["sky"]
@@ -155,6 +155,17 @@ def test_results_round_trip_and_cli_eval(tmp_path):
             "median_inlier_ratio", "median_ms"} <= out.keys()
     assert set(out["recall"]) == {"5cm_5deg", "10cm_5deg", "25cm_2deg", "50cm_5deg"}
     assert "recall" in run_cli("eval", tmp_path, check=True).stdout
+
+
+def test_results_written_before_the_field_renames_read_with_the_new_spelling(tmp_path):
+    row = {**_rows()[0], "select": {"select": "dense", "threshold": 0.5}, "pnp": {"pnp": "poselib", "iterations": 9}}
+    (tmp_path / "results.jsonl").write_text(json.dumps(row) + "\n")
+    (got,) = read_results(tmp_path)
+    assert got["select"] == {"strategy": "dense", "threshold": 0.5}
+    assert got["pnp"] == {"backend": "poselib", "iterations": 9}
+    new = {**_rows()[0], "select": {"strategy": "high"}, "pnp": {"backend": "opencv"}}
+    (tmp_path / "results.jsonl").write_text(json.dumps(new) + "\n")
+    assert read_results(tmp_path) == [new]
 
 
 def test_malformed_results_name_file_and_line(tmp_path):

@@ -41,7 +41,7 @@ def test_pnp_recovers_bundler_pose_with_30pct_outliers(views, backend):
         if len(view.uv_N2) < 60:
             continue
         uv, xyz, is_inlier = with_outliers(view, 0.3, rng)
-        res = solve(uv, xyz, view.camera, PnPConfig(pnp=backend, reproj_threshold=4.0))
+        res = solve(uv, xyz, view.camera, PnPConfig(backend=backend, reproj_threshold=4.0))
         assert res.ok, (i, res.status)
         t_err, r_err = pose_error(res.pose, view.pose)
         assert r_err < 0.5 and t_err < 0.01 * extent, (i, t_err, r_err)
@@ -53,7 +53,7 @@ def test_pnp_recovers_bundler_pose_with_30pct_outliers(views, backend):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_pnp_failures_are_results(views, backend):
     view = next(iter(views.values()))
-    conf = PnPConfig(pnp=backend)
+    conf = PnPConfig(backend=backend)
     assert solve(view.uv_N2[:3], view.xyz_N3[:3], view.camera, conf).status == "failed: too few keypoints"
     bad = view.xyz_N3.copy()
     bad[0, 0] = np.nan
@@ -66,7 +66,7 @@ def test_pnp_failures_are_results(views, backend):
     rng = np.random.default_rng(1)
     uv = rng.uniform([0, 0], [640, 480], (50, 2))
     xyz = rng.uniform(-1, 1, (50, 3)) + [0, 0, 5]
-    res = solve(uv, xyz, view.camera, PnPConfig(pnp=backend, reproj_threshold=1.0, iterations=200))
+    res = solve(uv, xyz, view.camera, PnPConfig(backend=backend, reproj_threshold=1.0, iterations=200))
     assert res.status in ("ok", "failed: RANSAC found no pose")
     if res.ok:  # a pose from pure noise can only explain a handful of points
         assert res.n_inliers < 15

@@ -31,7 +31,7 @@ def test_sacre_coeur_map_registers_points(sacre_mapped):
 def test_sacre_coeur_test_image_recovers_gt_pose(sacre_mapped, backend):
     scene, _ = sacre_mapped
     loc = Localizer(scene, model=None)
-    r = loc.localize(scene.test_names[0], SelectConfig(select="sift"), PnPConfig(pnp=backend))
+    r = loc.localize(scene.test_names[0], SelectConfig(strategy="sift"), PnPConfig(backend=backend))
     assert r.ok, r.status
     assert r.n_inliers > 50
     assert r.r_err_deg < 0.5 and r.t_err < 0.005 * scene.extent()  # arbitrary scale: relative to the scene

@@ -40,22 +40,22 @@ def test_nms_plateau_keeps_one():
 
 def test_pixselect_threshold_and_cap():
     heat = blobs()
-    idx = select(heat, SelectConfig(select="pixselect", threshold=0.7, nms=2, max_kps=10))
+    idx = select(heat, SelectConfig(strategy="pixselect", threshold=0.7, nms=2, max_kps=10))
     assert cells(idx) == {(10, 10), (10, 14), (30, 40)}
     assert list(heat.ravel()[idx]) == sorted(heat.ravel()[idx], reverse=True)  # best first
-    assert len(select(heat, SelectConfig(select="pixselect", threshold=0.0, nms=2, max_kps=2))) == 2
-    assert len(select(heat, SelectConfig(select="pixselect", threshold=0.95))) == 0  # nothing passes
+    assert len(select(heat, SelectConfig(strategy="pixselect", threshold=0.0, nms=2, max_kps=2))) == 2
+    assert len(select(heat, SelectConfig(strategy="pixselect", threshold=0.95))) == 0  # nothing passes
 
 
 def test_high_set_is_above_07():
     heat = blobs()
-    idx = select(heat, SelectConfig(select="high", nms=2, max_kps=100))
+    idx = select(heat, SelectConfig(strategy="high", nms=2, max_kps=100))
     assert cells(idx) == {(10, 10), (10, 14), (30, 40)} and (heat.ravel()[idx] > 0.7).all()
 
 
 def test_low_set_excludes_maxima_and_stays_near_04():
     heat = blobs()
-    conf = SelectConfig(select="low", nms=2, max_kps=30, low_score=0.4, low_band=0.1)
+    conf = SelectConfig(strategy="low", nms=2, max_kps=30, low_score=0.4, low_band=0.1)
     idx = select(heat, conf)
     maxima = np.flatnonzero(nms_maxima(heat, 2))
     assert len(idx) == 30 and not set(idx) & set(maxima)
@@ -70,19 +70,19 @@ def test_dense_grid_and_random():
     ys, xs = np.divmod(g, 160)
     assert ys.min() <= 1 and ys.max() >= 118 and xs.min() <= 1 and xs.max() >= 158  # spans the image
     heat = blobs()
-    dense = select(heat, SelectConfig(select="dense", dense_count=600))
-    assert np.array_equal(dense, select(np.zeros_like(heat), SelectConfig(select="dense", dense_count=600)))
-    r = select(heat, SelectConfig(select="random", max_kps=50))
+    dense = select(heat, SelectConfig(strategy="dense", dense_count=600))
+    assert np.array_equal(dense, select(np.zeros_like(heat), SelectConfig(strategy="dense", dense_count=600)))
+    r = select(heat, SelectConfig(strategy="random", max_kps=50))
     assert len(r) == 50 == len(set(r))
 
 
 def test_non_finite_heatmap_is_handled():
     heat = blobs()
     heat[0:5, 0:5] = np.nan
-    idx = select(heat, SelectConfig(select="pixselect", threshold=0.5))
+    idx = select(heat, SelectConfig(strategy="pixselect", threshold=0.5))
     assert np.isfinite(heat.ravel()[idx]).all() and len(idx) == 4
 
 
 def test_unknown_strategy():
     with pytest.raises(ValueError):
-        select(blobs(), SelectConfig(select="nope"))  # type: ignore[arg-type]
+        select(blobs(), SelectConfig(strategy="nope"))  # type: ignore[arg-type]

@@ -45,6 +45,6 @@ def test_shipped_checkpoint_localizes(tiny_scene):
     name = scene.test_names[0]
     pred = predict(model, scene.load_rgb(name))
     assert np.isfinite(pred.coords_hw3).all() and 0 <= pred.heatmap_hw.min() and pred.heatmap_hw.max() <= 1
-    res = localize_prediction(pred, scene.camera(name), SelectConfig(select="dense"), PnPConfig(), name=name)
+    res = localize_prediction(pred, scene.camera(name), SelectConfig(strategy="dense"), PnPConfig(), name=name)
     assert res.status == "ok" or res.status.startswith("failed: ")
     assert res.n_keypoints == pred.heatmap_hw.size

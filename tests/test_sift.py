@@ -14,7 +14,7 @@ from pixviz.util.errors import PixvizError
 
 from .helpers import TEMPLE, run_cli, temple_subset
 
-SIFT = SelectConfig(select="sift")
+SIFT = SelectConfig(strategy="sift")
 
 
 @pytest.fixture(scope="module")
@@ -41,7 +41,7 @@ def test_sift_localizes_test_images(temple12):
         assert r.t_err < 0.01 * extent and r.r_err_deg < 1.0
         assert r.n_inliers > 50 and len(r.uv_N2) == len(r.xyz_N3) == len(r.scores_N)
         assert {"extract", "match", "pnp", "total"} <= set(r.timings)
-        assert r.to_json()["select"]["select"] == "sift"
+        assert r.to_json()["select"]["strategy"] == "sift"
 
 
 def test_query_without_matches_is_failed_result(temple12):

@@ -76,10 +76,10 @@ def test_serves_on_loopback_with_the_scene(app, wall):
 
 def test_strategy_change_moves_the_selected_estimate(app):
     before = app.results["A"]
-    assert before.ok and before.select.select == "pixselect"
+    assert before.ok and before.select.strategy == "pixselect"
     app.set_settings(select="dense")
     after = app.results["A"]
-    assert after.ok and after.select.select == "dense" and after.name == before.name
+    assert after.ok and after.select.strategy == "dense" and after.name == before.name
     assert after.n_keypoints > 3 * before.n_keypoints
     assert not np.array_equal(after.pose.t, before.pose.t)
     np.testing.assert_allclose(app.scene3d.est["A"].position, after.pose.center, atol=1e-5)
@@ -97,7 +97,7 @@ def test_settings_reuse_cached_network_outputs(app, wall):
                                           (0.5, 2, 400, "opencv", 4.0, 1000)]:
         app.set_settings(threshold=th, nms=nms, max_kps=kps, pnp=pnp, reproj_threshold=reproj, iterations=it)
         r = app.results["A"]
-        assert r.select.threshold == th and r.select.nms == nms and r.pnp.pnp == pnp and r.pnp.iterations == it
+        assert r.select.threshold == th and r.select.nms == nms and r.pnp.backend == pnp and r.pnp.iterations == it
         assert r.n_keypoints <= kps
     for _ in range(3):
         app.step(+1)
@@ -110,7 +110,7 @@ def test_compare_mode_shows_both_sets(app):
     app.set_settings("B", select="random", max_kps=300)
     assert app.wait_split(60)
     a, b = app.results["A"], app.results["B"]
-    assert a is not None and b is not None and b.select.select == "random" and a.select.select == "pixselect"
+    assert a is not None and b is not None and b.select.strategy == "random" and a.select.strategy == "pixselect"
     assert app.image_b.visible and app.panels["B"] is not None and app.folder_b.visible
     # per-query figure: A's bars and B's bars carry their own counts
     assert [app.fig_query.data[k].y[0] for k in (2, 7)] == [a.n_keypoints, b.n_keypoints]
@@ -130,7 +130,7 @@ def test_cdf_recomputes_when_settings_change(app):
     app.set_settings(select="dense")
     assert app.wait_split(60)
     assert list(app.fig_cdf.data[0].x) != first
-    assert all(r.select.select == "dense" for r in app.split_results["A"].values())
+    assert all(r.select.strategy == "dense" for r in app.split_results["A"].values())
     assert app.split_progress.value == 100.0 and "localizations" in app.split_status.content
 
 
@@ -239,10 +239,10 @@ def test_sift_only_without_checkpoint_on_the_synthetic_scene(tiny_scene, tmp_pat
         assert app.strategies == ["sift"] and list(app.controls_a.strategy.options) == ["sift"]
         assert app.wait_split(300) and len(app.split_results["A"]) == len(app.names)
         r = app.results["A"]
-        assert r.select.select == "sift" and r.pnp.pnp == "opencv"
+        assert r.select.strategy == "sift" and r.pnp.backend == "opencv"
         assert "on person" in app.diagnosis.content and "median 3D err vs GT" in app.diagnosis.content
         app.set_settings(pnp="pycolmap", reproj_threshold=6.0)
-        assert app.results["A"].pnp.pnp == "pycolmap" and app.results["A"].timings["extract"] > 0
+        assert app.results["A"].pnp.backend == "pycolmap" and app.results["A"].timings["extract"] > 0
         assert app.opacity.disabled  # no heatmap without a network
         app.set_settings(select="pixselect")  # not offered here; forced anyway: a failed result, no crash
         assert app.results["A"].status.startswith("failed: invalid setting") or \

@@ -7,8 +7,8 @@ from pathlib import Path
 
 from pixviz.util.cliargs import add_dataclass_args, dataclass_from_args
 
-SELECT_OPTIONS = ["select", "threshold", "nms", "max_kps", "high_threshold", "low_score", "low_band", "dense_count"]
-PNP_OPTIONS = ["pnp", "reproj_threshold", "iterations", "confidence", "refine"]
+SELECT_OPTIONS = ["strategy", "threshold", "nms", "max_kps", "high_threshold", "low_score", "low_band", "dense_count"]
+PNP_OPTIONS = ["backend", "reproj_threshold", "iterations", "confidence", "refine"]
 
 
 def add_localization_args(p: argparse.ArgumentParser) -> None:

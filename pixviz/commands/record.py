@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     conf = localization_config(args)
     compare_with = args.compare_with
     if layout == "compare" and not compare_with:
-        compare_with = "dense" if conf.select.select != "dense" else "pixselect"
+        compare_with = "dense" if conf.select.strategy != "dense" else "pixselect"
     scene = load_scene(args.scene)
     names = {"test": scene.test_names, "train": scene.train_names, "all": scene.names}[args.split]
     if not names:

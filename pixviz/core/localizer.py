@@ -229,7 +229,7 @@ class Localizer:
     def localize(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
         """Localize one image; any error inside becomes a failed result (a query never takes the run down)."""
         try:
-            if sel.select == "sift":
+            if sel.strategy == "sift":
                 return self._localize_sift(name, sel, pnp)
             pred = self.prediction(name)
             return localize_prediction(pred, self.scene.camera(name), sel, pnp, name=name, gt=self.ground_truth(name))

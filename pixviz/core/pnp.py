@@ -7,7 +7,7 @@ A failure is a result with a reason, never an exception.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import cv2
@@ -25,7 +25,7 @@ MIN_POINTS = 4
 class PnPConfig:
     """PnP-RANSAC settings (the paper's ablation uses 100 iterations and 3 px)."""
 
-    pnp: Backend = "opencv"
+    backend: Backend = field(default="opencv", metadata={"flag": "pnp"})
     reproj_threshold: float = 4.0
     iterations: int = 1000
     confidence: float = 0.9999
@@ -135,7 +135,7 @@ def solve(uv_N2: np.ndarray, xyz_N3: np.ndarray, camera: pycolmap.Camera, conf: 
     if reason:
         return fail(reason)
     try:
-        pose, mask = _SOLVERS[conf.pnp](uv, xyz, camera, conf)
+        pose, mask = _SOLVERS[conf.backend](uv, xyz, camera, conf)
     except cv2.error as e:
         return fail(f"RANSAC error ({str(e).strip().splitlines()[-1][:80]})")
     if pose is None or not pose.is_finite():

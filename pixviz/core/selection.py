@@ -11,7 +11,7 @@ Strategies (``--select``):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -26,7 +26,7 @@ STRATEGIES: tuple[str, ...] = (*HEATMAP_STRATEGIES, "sift")
 class SelectConfig:
     """Selection settings."""
 
-    select: Strategy = "pixselect"
+    strategy: Strategy = field(default="pixselect", metadata={"flag": "select"})
     threshold: float = 0.5
     # In output cells. 1 (a 3x3 window) suits the stride-8 `cpu` network, whose 240 x 320 input gives only 30 x 40
     # cells: radius 2 there left <= ~50 maxima and 9-19 keypoints per image (README, "Localization").
@@ -88,19 +88,19 @@ def select(heatmap_hw: np.ndarray, conf: SelectConfig) -> np.ndarray:
     h, w = heat.shape
     scores = np.nan_to_num(heat.ravel(), nan=-1.0)
     rng = np.random.default_rng(conf.seed)
-    if conf.select in ("pixselect", "high", "low"):
+    if conf.strategy in ("pixselect", "high", "low"):
         maxima = nms_maxima(heat, conf.nms).ravel()
-    if conf.select == "pixselect":
+    if conf.strategy == "pixselect":
         return _top(np.flatnonzero(maxima & (scores >= conf.threshold)), scores, conf.max_kps)
-    if conf.select == "high":
+    if conf.strategy == "high":
         return _top(np.flatnonzero(maxima & (scores > conf.high_threshold)), scores, conf.max_kps)
-    if conf.select == "low":
+    if conf.strategy == "low":
         band = np.flatnonzero(~maxima & (np.abs(scores - conf.low_score) <= conf.low_band))
         if len(band) > conf.max_kps:
             band = np.sort(rng.choice(band, conf.max_kps, replace=False))
         return band
-    if conf.select == "dense":
+    if conf.strategy == "dense":
         return dense_grid(h, w, conf.dense_count)
-    if conf.select == "random":
+    if conf.strategy == "random":
         return np.sort(rng.choice(h * w, min(conf.max_kps, h * w), replace=False))
-    raise ValueError(f"unknown selection strategy {conf.select!r}")
+    raise ValueError(f"unknown selection strategy {conf.strategy!r}")

@@ -36,15 +36,15 @@ TIMING_SERIES = ("network", "select", "pnp", "total")
 def slot_label(result) -> str:
     """A short description of the settings a result was made with, e.g. ``pixselect T=0.5 K=400 / opencv``."""
     s, p = result.select, result.pnp
-    if s.select == "dense":
+    if s.strategy == "dense":
         sel = f"dense {s.dense_count}"
-    elif s.select == "high":
+    elif s.strategy == "high":
         sel = f"high >{s.high_threshold} K={s.max_kps}"
-    elif s.select == "low":
+    elif s.strategy == "low":
         sel = f"low ~{s.low_score} K={s.max_kps}"
-    elif s.select == "random":
+    elif s.strategy == "random":
         sel = f"random K={s.max_kps}"
-    elif s.select == "sift":
+    elif s.strategy == "sift":
         sel = "SIFT matched to the map"
     else:
         sel = f"pixselect T={s.threshold} nms={s.nms} K={s.max_kps}"
@@ -189,7 +189,7 @@ class QueryLogger:
         if slot in self._series_done:
             return
         self._series_done.add(slot)
-        label = self.labels.setdefault(slot, res.select.select)
+        label = self.labels.setdefault(slot, res.select.strategy)
         color = SLOT_LINE_COLORS.get(slot, (200, 200, 200))
         for key, title in ERROR_SERIES.items():
             self.rec.log(f"metrics/{key}/{slot}", rr.SeriesLines(colors=[color], names=[f"{title} [{label}]"]),

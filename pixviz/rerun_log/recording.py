@@ -147,11 +147,11 @@ def record_run(out: str | Path, scene, localizer, names: list[str], sel, pnp, *,
     """
     from pixviz.util import progress
 
-    labels = {"A": sel.select}
+    labels = {"A": sel.strategy}
     sel_b = None
     if compare_with:
-        sel_b = dataclasses.replace(sel, select=compare_with)
-        labels["B"] = compare_with if compare_with != sel.select else f"{compare_with} (B)"
+        sel_b = dataclasses.replace(sel, strategy=compare_with)
+        labels["B"] = compare_with if compare_with != sel.strategy else f"{compare_with} (B)"
     rr_out = RunRecorder(out, scene, layout=layout, labels=labels, max_points=max_points)
     try:
         if run_info:

@@ -63,7 +63,7 @@ def bench_pnp(repeats: int) -> dict[str, dict[str, float]]:
     jobs = [(b, n) for b in BACKENDS for n in PNP_COUNTS]
     for backend, n in progress.bar(jobs, desc="bench: PnP", unit="case"):
         uv, xyz, cam = synthetic_correspondences(n)
-        conf = PnPConfig(pnp=backend)
+        conf = PnPConfig(backend=backend)
         res = solve(uv, xyz, cam, conf)
         if not res.ok:
             _logger.warning("PnP %s at %d failed: %s", backend, n, res.status)
@@ -117,7 +117,7 @@ def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -
         cam, gt = scene.camera(name), loc.ground_truth(name)
         other = dataclasses.replace(sel, threshold=sel.threshold * 0.8)
         reselect.append(_timeit(functools.partial(localize_prediction, pred, cam, other, pnp, gt=None), 3, warmup=0))
-        d = localize_prediction(pred, cam, dataclasses.replace(sel, select="dense"), pnp, gt=gt)
+        d = localize_prediction(pred, cam, dataclasses.replace(sel, strategy="dense"), pnp, gt=gt)
         dense_pnp.append(d.timings["pnp"])
         # What a user's query costs: decode the image, the network, selection (and the head on the selected cells
         # where the network has one), PnP. `localize_ms_per_query` adds the evaluation (GT depth, semantics).

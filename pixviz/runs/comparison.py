@@ -71,7 +71,7 @@ def run_compare(loc, conf: LocalizeConfig, ckpt: Path, *, sets: list[str] | None
     table: dict[str, Any] = {}
     t_err: dict[str, np.ndarray] = {}
     for name in sets:
-        sel = dataclasses.replace(conf.select, select=name)
+        sel = dataclasses.replace(conf.select, strategy=name)
         results = localize_all(loc, scene.test_names, sel, conf.pnp, desc=f"compare: {name}")
         rows = result_rows(results, scene)
         if out is not None:

@@ -12,6 +12,9 @@ from pixviz.util.errors import PixvizError
 POSES = "poses.txt"
 RESULTS = "results.jsonl"
 REQUIRED = ("name", "status")
+# Fields renamed in pixviz 0.1 (issue 16): a row written before says {"select": {"select": ...}} and
+# {"pnp": {"pnp": ...}}; read_results gives every row the new spelling.
+RENAMED = {("select", "select"): "strategy", ("pnp", "pnp"): "backend"}
 
 
 def write_results(out_dir: Path, rows: list[dict[str, Any]]) -> Path:
@@ -53,7 +56,16 @@ def read_results(path: Path) -> list[dict[str, Any]]:
             raise PixvizError(f"not JSON ({e.msg})", path=path, line=lineno) from None
         if not isinstance(row, dict) or any(k not in row for k in REQUIRED):
             raise PixvizError(f"a result needs the fields {', '.join(REQUIRED)}", path=path, line=lineno)
-        rows.append(row)
+        rows.append(upgrade_row(row))
     if not rows:
         raise PixvizError("no results in the file", path=path)
     return rows
+
+
+def upgrade_row(row: dict[str, Any]) -> dict[str, Any]:
+    """``row`` with the settings fields of older files renamed (:data:`RENAMED`); other rows as they are."""
+    for (group, old), new in RENAMED.items():
+        settings = row.get(group)
+        if isinstance(settings, dict) and old in settings and new not in settings:
+            row[group] = {(new if k == old else k): v for k, v in settings.items()}
+    return row

@@ -79,7 +79,7 @@ def probe(model: PixSelectNet, scene, names: list[str]) -> dict[str, float]:
         out = {"test_coord_err": scene_coord_error(model, scene, names)}
         loc = Localizer(scene, model)
         for strategy in ("pixselect", "dense"):
-            t = [loc.localize(n, SelectConfig(select=strategy), PnPConfig()).t_err for n in names]
+            t = [loc.localize(n, SelectConfig(strategy=strategy), PnPConfig()).t_err for n in names]
             out[f"test_t_err_{strategy}"] = float(np.median(t))
     finally:
         model.train(was_training)

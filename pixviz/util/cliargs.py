@@ -1,4 +1,5 @@
-"""Dataclass configs on argparse: each field becomes ``--field-name``, typed and with its default shown."""
+"""Dataclass configs on argparse: each field becomes ``--field-name`` (or ``--FLAG`` where its metadata says
+``{"flag": FLAG}``: a field renamed without changing the command line), typed and with its default shown."""
 
 from __future__ import annotations
 
@@ -19,7 +20,7 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, *, only: list
             continue
         typ = hints[f.name]
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-        flag = "--" + prefix + f.name.replace("_", "-")
+        flag = "--" + prefix + f.metadata.get("flag", f.name).replace("_", "-")
         kw: dict[str, Any] = {"dest": prefix.replace("-", "_") + f.name, "default": argparse.SUPPRESS,
                               "help": f"(default: {default})"}
         origin = typing.get_origin(typ)

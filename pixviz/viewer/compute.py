@@ -35,22 +35,22 @@ class Settings:
     @property
     def label(self) -> str:
         s, p = self.select, self.pnp
-        if s.select == "pixselect":
+        if s.strategy == "pixselect":
             what = f"pixselect T={s.threshold:g} R={s.nms} K={s.max_kps}"
-        elif s.select in ("high", "low", "random"):
-            what = f"{s.select} K={s.max_kps}"
+        elif s.strategy in ("high", "low", "random"):
+            what = f"{s.strategy} K={s.max_kps}"
         else:
-            what = s.select
-        return f"{what} | {p.pnp} {p.reproj_threshold:g}px {p.iterations}it"
+            what = s.strategy
+        return f"{what} | {p.backend} {p.reproj_threshold:g}px {p.iterations}it"
 
 
 def validate(settings: Settings) -> str | None:
     """Why these settings cannot run (a failed result says so), or None."""
     s, p = settings.select, settings.pnp
-    if s.select not in STRATEGIES:
-        return f"unknown strategy {s.select!r}"
-    if p.pnp not in BACKENDS:
-        return f"unknown PnP backend {p.pnp!r}"
+    if s.strategy not in STRATEGIES:
+        return f"unknown strategy {s.strategy!r}"
+    if p.backend not in BACKENDS:
+        return f"unknown PnP backend {p.backend!r}"
     if not np.isfinite(s.threshold):
         return "threshold is not a number"
     if s.nms < 0:
@@ -115,8 +115,8 @@ class Engine:
                 self._results.move_to_end(key)
                 return hit
             reason = validate(settings)
-            if reason is None and settings.select.select != "sift" and not self.has_network:
-                reason = f"strategy {settings.select.select!r} needs a checkpoint (only sift runs without one)"
+            if reason is None and settings.select.strategy != "sift" and not self.has_network:
+                reason = f"strategy {settings.select.strategy!r} needs a checkpoint (only sift runs without one)"
             if reason is not None:
                 res = failed_result(self.loc, name, settings, f"invalid setting: {reason}")
             else:

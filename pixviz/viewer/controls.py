@@ -34,7 +34,7 @@ class SettingsControls:
                  on_change: Callable[[viser.GuiEvent | None], None]) -> None:
         s, p = initial.select, initial.pnp
         self._base = initial
-        strategy = s.select if s.select in strategies else strategies[0]
+        strategy = s.strategy if s.strategy in strategies else strategies[0]
         self.strategy = gui.add_dropdown("strategy", strategies, initial_value=strategy,
                                          hint="; ".join(f"{k}: {STRATEGY_HINTS[k]}" for k in strategies))
         self.threshold = gui.add_slider("threshold", 0.0, 1.0, 0.01, float(s.threshold),
@@ -42,7 +42,7 @@ class SettingsControls:
         self.nms = gui.add_slider("NMS radius", 0, 10, 1, int(s.nms), hint="non-maximum suppression radius (cells)")
         self.max_kps = gui.add_slider("max keypoints", 10, 5000, 10, int(min(max(s.max_kps, 10), 5000)),
                                       hint="K: at most this many keypoints (pixselect, high, low, random)")
-        self.pnp = gui.add_dropdown("PnP backend", list(BACKENDS), initial_value=p.pnp)
+        self.pnp = gui.add_dropdown("PnP backend", list(BACKENDS), initial_value=p.backend)
         self.reproj = gui.add_slider("reproj. threshold px", 0.5, 30.0, 0.5, float(p.reproj_threshold),
                                      hint="RANSAC inlier threshold (pixels)")
         self.iterations = gui.add_number("RANSAC iterations", int(p.iterations), min=1, max=100000, step=1)
@@ -60,10 +60,10 @@ class SettingsControls:
 
     def read(self) -> Settings:
         """The settings as the handles hold them now (unvalidated: bad values give a failed result)."""
-        sel = dataclasses.replace(self._base.select, select=str(self.strategy.value),
+        sel = dataclasses.replace(self._base.select, strategy=str(self.strategy.value),
                                   threshold=float(self.threshold.value), nms=int(self.nms.value),
                                   max_kps=int(self.max_kps.value))
-        pnp = dataclasses.replace(self._base.pnp, pnp=str(self.pnp.value), reproj_threshold=float(self.reproj.value),
+        pnp = dataclasses.replace(self._base.pnp, backend=str(self.pnp.value), reproj_threshold=float(self.reproj.value),
                                   iterations=int(self.iterations.value))
         return Settings(sel, pnp)
 
@@ -81,9 +81,9 @@ class SettingsControls:
 
 def default_settings_b(a: Settings, strategies: list[str]) -> Settings:
     """The comparison set's start: dense vs the learned selection, or another PnP backend for sift only."""
-    if "dense" in strategies and a.select.select != "dense":
-        return Settings(dataclasses.replace(a.select, select="dense"), a.pnp)
-    other = "pixselect" if "pixselect" in strategies and a.select.select != "pixselect" else a.select.select
-    pnp = a.pnp if other != a.select.select else PnPConfig(pnp="pycolmap", reproj_threshold=a.pnp.reproj_threshold)
-    return Settings(dataclasses.replace(a.select, select=other), pnp)
+    if "dense" in strategies and a.select.strategy != "dense":
+        return Settings(dataclasses.replace(a.select, strategy="dense"), a.pnp)
+    other = "pixselect" if "pixselect" in strategies and a.select.strategy != "pixselect" else a.select.strategy
+    pnp = a.pnp if other != a.select.strategy else PnPConfig(backend="pycolmap", reproj_threshold=a.pnp.reproj_threshold)
+    return Settings(dataclasses.replace(a.select, strategy=other), pnp)
 

@@ -91,10 +91,10 @@ class ViewerApp:
         self.rerun = None
 
         a = settings or Settings()
-        if a.select.select not in self.strategies:
+        if a.select.strategy not in self.strategies:
             import dataclasses
 
-            a = Settings(dataclasses.replace(a.select, select=self.strategies[0]), a.pnp)
+            a = Settings(dataclasses.replace(a.select, strategy=self.strategies[0]), a.pnp)
         b = settings_b or default_settings_b(a, self.strategies)
 
         self.server = viser.ViserServer(host=host, port=port, verbose=False)
