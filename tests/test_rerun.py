@@ -70,7 +70,7 @@ class OracleLocalizer:
             pred = oracle_prediction(scene, name, seed=k)
             if name in fail:
                 pred.heatmap_hw[:] = 0.0
-            self.loc._cache[name] = pred
+            self.loc._cache.put(name, pred)
 
     def prediction(self, name):
         return self.loc.prediction(name)
@@ -427,7 +427,7 @@ def test_synthetic_scene_upright_record_and_dense_probe(tiny_scene, tmp_path):
     loc = OracleLocalizer(scene)
     names = scene.test_names[:2]
     for k, n in enumerate(names):
-        loc.loc._cache[n] = depth_oracle(scene, n, seed=k)
+        loc.loc._cache.put(n, depth_oracle(scene, n, seed=k))
     stats = record_run(tmp_path / "synth.rrd", scene, loc, names, SEL, PnPConfig(), layout="overview")
     assert stats.n_queries == 2 and stats.n_ok["A"] == 2
     cap = min(scene.num_points3D, 50_000)

@@ -17,10 +17,12 @@ import pycolmap
 
 from pixviz.core.pnp import MIN_POINTS, PnPConfig, solve
 from pixviz.core.prediction import Prediction
-from pixviz.core.selection import SelectConfig, select
+from pixviz.core.selection import HEATMAP_STRATEGIES, SelectConfig, select
 from pixviz.data.geometry import Pose, pose_error, unproject
 from pixviz.data.images import ImageReadError
+from pixviz.data.sfm import DATABASE_NAME
 from pixviz.util.errors import PixvizError
+from pixviz.util.lru import LRUCache
 
 _logger = logging.getLogger(__name__)
 
@@ -198,21 +200,29 @@ class Localizer:
         self.model = model
         self.device = device
         self.cache_size = cache_size
-        self._cache: dict[str, Prediction] = {}
+        self._cache: LRUCache[str, Prediction] = LRUCache(cache_size)
         self._gt: dict[str, QueryGT] = {}
         self._sift = None
-        self._sift_cache: dict[str, dict] = {}
+        self._sift_cache: LRUCache[str, dict] = LRUCache(cache_size)
+
+    @property
+    def has_network(self) -> bool:
+        """Whether :meth:`prediction` has network outputs to give (else only the ``sift`` strategy runs)."""
+        return self.model is not None
+
+    def strategies(self) -> list[str]:
+        """The strategies this localizer can run: the heatmap ones need a network, ``sift`` a mapping database."""
+        out = list(HEATMAP_STRATEGIES) if self.has_network else []
+        if (self.scene.root / DATABASE_NAME).is_file():
+            out.append("sift")
+        return out
 
     def prediction(self, name: str) -> Prediction:
-        """The network outputs for ``name`` (computed once)."""
-        if name not in self._cache:
-            from pixviz.core.inference import predict
+        """The network outputs for ``name`` (computed once, kept for the last ``cache_size`` images)."""
+        from pixviz.core.inference import predict
 
-            pred = predict(self.model, self.scene.load_rgb(name), device=self.device)
-            if len(self._cache) >= self.cache_size:
-                self._cache.pop(next(iter(self._cache)))
-            self._cache[name] = pred
-        return self._cache[name]
+        return self._cache.get_or_compute(
+            name, lambda: predict(self.model, self.scene.load_rgb(name), device=self.device))
 
     def ground_truth(self, name: str) -> QueryGT:
         if name not in self._gt:
@@ -255,12 +265,11 @@ class Localizer:
 
     def sift_matches(self, name: str) -> dict:
         """The query's SIFT 2D-3D matches (computed once per image, like the network outputs)."""
-        if name not in self._sift_cache:
+        def match() -> dict:
             gt = self.ground_truth(name)
-            if len(self._sift_cache) >= self.cache_size:
-                self._sift_cache.pop(next(iter(self._sift_cache)))
-            self._sift_cache[name] = self.sift.match(gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name))
-        return self._sift_cache[name]
+            return self.sift.match(gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name))
+
+        return self._sift_cache.get_or_compute(name, match)
 
     def _localize_sift(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
         gt = self.ground_truth(name)

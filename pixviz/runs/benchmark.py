@@ -142,9 +142,9 @@ def main(*, scene: Path | None = None, ckpt: Path | None = None, device: str = "
     """Run every benchmark and return the figures (SPEC.md's ``bench --json``)."""
     import torch
 
-    from pixviz.runs.localize_split import resolve_device
+    from pixviz.core.inference import resolve_device
 
-    device = resolve_device(device)
+    device = str(resolve_device(device))
     out: dict[str, Any] = {
         "machine": {"cpu": platform.processor() or platform.machine(), "threads": torch.get_num_threads(),
                     "device": device, "torch": torch.__version__},

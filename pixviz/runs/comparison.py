@@ -14,7 +14,6 @@ import numpy as np
 
 from pixviz.core.selection import HEATMAP_STRATEGIES
 from pixviz.data.scene import load_scene
-from pixviz.data.sfm import DATABASE_NAME
 from pixviz.runs.localize_split import LocalizeConfig, localize_all, open_localizer, result_rows
 from pixviz.runs.metrics import summarize
 from pixviz.runs.results import write_results
@@ -47,10 +46,6 @@ def paired_claim(t_a: np.ndarray, t_b: np.ndarray, *, resamples: int = 2000, see
             "diff_ci95": [float(lo), float(hi)], "verdict": verdict}
 
 
-def default_sets(scene) -> list[str]:
-    return [*HEATMAP_STRATEGIES, *(["sift"] if (scene.root / DATABASE_NAME).is_file() else [])]
-
-
 def main(conf: LocalizeConfig, scene_dir: Path, ckpt: Path, *, sets: list[str] | None = None,
          out: Path | None = None) -> dict[str, Any]:
     """Localize the test split once per strategy in ``sets`` (default: all, ``sift`` when the scene is mapped).
@@ -67,7 +62,7 @@ def run_compare(loc, conf: LocalizeConfig, ckpt: Path, *, sets: list[str] | None
                 out: Path | None = None) -> dict[str, Any]:
     """:func:`main` on an open :class:`~pixviz.core.localizer.Localizer` (its cached network outputs are reused)."""
     scene = loc.scene
-    sets = sets or default_sets(scene)
+    sets = sets or loc.strategies()
     table: dict[str, Any] = {}
     t_err: dict[str, np.ndarray] = {}
     for name in sets:

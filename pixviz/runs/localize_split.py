@@ -6,6 +6,7 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pixviz.core.inference import resolve_device
 from pixviz.core.localizer import Localizer, QueryResult
 from pixviz.core.pnp import PnPConfig
 from pixviz.core.selection import SelectConfig
@@ -23,17 +24,10 @@ class LocalizeConfig:
     device: str = "auto"
 
 
-def resolve_device(device: str) -> str:
-    """``auto`` -> ``cuda`` when a GPU is present, else ``cpu`` (a clear error when CUDA is asked for but absent)."""
-    from pixviz.core.inference import resolve_device as to_torch_device
-
-    return str(to_torch_device(device))
-
-
 def open_localizer(scene: Scene, ckpt: Path, *, device: str = "auto") -> Localizer:
     from pixviz.core.checkpoint import load_checkpoint
 
-    device = resolve_device(device)
+    device = str(resolve_device(device))  # auto -> cuda or cpu; a clear error when CUDA is absent
     model, _meta = load_checkpoint(ckpt, scene=scene, device=device)
     return Localizer(scene, model, device=device)
 

@@ -11,16 +11,15 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from pixviz.core.localizer import Localizer, QueryResult
-from pixviz.core.localizer import failed_result as localizer_failed_result
+from pixviz.core.localizer import Localizer, QueryResult, failed_result
 from pixviz.core.pnp import BACKENDS, PnPConfig
 from pixviz.core.selection import STRATEGIES, SelectConfig
+from pixviz.util.lru import LRUCache
 
 _logger = logging.getLogger(__name__)
 
@@ -64,13 +63,13 @@ def validate(settings: Settings) -> str | None:
     return None
 
 
-def failed_result(loc: Localizer, name: str, settings: Settings, reason: str) -> QueryResult:
+def failed_under(loc: Localizer, name: str, settings: Settings, reason: str) -> QueryResult:
     """A failed result carrying ``reason`` (for invalid settings or errors outside the localizer)."""
     try:
         gt = loc.scene.pose(name)
     except Exception:  # noqa: BLE001 - an unknown name is itself the reason
         gt = None
-    return localizer_failed_result(name, settings.select, settings.pnp, reason, gt_pose=gt)
+    return failed_result(name, settings.select, settings.pnp, reason, gt_pose=gt)
 
 
 class Engine:
@@ -86,21 +85,14 @@ class Engine:
         self.scene = localizer.scene
         self.cache_size = cache_size
         self.lock = threading.RLock()
-        self._results: OrderedDict[tuple, QueryResult] = OrderedDict()
+        self._results: LRUCache[tuple, QueryResult] = LRUCache(cache_size)
 
     @property
     def has_network(self) -> bool:
-        return getattr(self.loc, "model", None) is not None or type(self.loc).prediction is not Localizer.prediction
+        return self.loc.has_network
 
     def strategies(self) -> list[str]:
-        """The strategies this localizer can run: the heatmap ones need a network, ``sift`` a mapping database."""
-        from pixviz.core.selection import HEATMAP_STRATEGIES
-        from pixviz.data.sfm import DATABASE_NAME
-
-        out = list(HEATMAP_STRATEGIES) if self.has_network else []
-        if (self.scene.root / DATABASE_NAME).is_file():
-            out.append("sift")
-        return out
+        return self.loc.strategies()
 
     def cached(self, name: str, settings: Settings) -> QueryResult | None:
         with self.lock:
@@ -112,22 +104,19 @@ class Engine:
         with self.lock:
             hit = self._results.get(key)
             if hit is not None:
-                self._results.move_to_end(key)
                 return hit
             reason = validate(settings)
             if reason is None and settings.select.strategy != "sift" and not self.has_network:
                 reason = f"strategy {settings.select.strategy!r} needs a checkpoint (only sift runs without one)"
             if reason is not None:
-                res = failed_result(self.loc, name, settings, f"invalid setting: {reason}")
+                res = failed_under(self.loc, name, settings, f"invalid setting: {reason}")
             else:
                 try:
                     res = self.loc.localize(name, settings.select, settings.pnp)
                 except Exception as e:  # noqa: BLE001 - user errors (no database) too: a failed result, not a crash
                     _logger.warning("query %s: %s", name, e)
-                    res = failed_result(self.loc, name, settings, str(e) or type(e).__name__)
-            self._results[key] = res
-            if len(self._results) > self.cache_size:
-                self._results.popitem(last=False)
+                    res = failed_under(self.loc, name, settings, str(e) or type(e).__name__)
+            self._results.put(key, res)
             return res
 
     def prediction(self, name: str):
@@ -237,7 +226,7 @@ class SplitRunner:
                         out[label][name] = self.engine.localize(name, settings)
                     except Exception as e:  # noqa: BLE001 - Engine.localize does not raise; a wrapper might
                         _logger.exception("split pass: %s", name)
-                        out[label][name] = failed_result(self.engine.loc, name, settings, str(e) or type(e).__name__)
+                        out[label][name] = failed_under(self.engine.loc, name, settings, str(e) or type(e).__name__)
                     done += 1
                     now = time.perf_counter()
                     if self.on_progress is not None and (now - last_report > 0.2 or done == total):

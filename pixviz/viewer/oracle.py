@@ -134,9 +134,12 @@ class OracleLocalizer(Localizer):
         self.noise, self.outliers, self.seed = noise, outliers, seed
         self.hard = set(scene.test_names[-1:] if hard is None else hard)
 
+    has_network = True  # its predictions are made up from GT depth, not a model
+
     def prediction(self, name: str) -> Prediction:
-        if name in self._cache:
-            return self._cache[name]
+        return self._cache.get_or_compute(name, lambda: self._oracle_prediction(name))
+
+    def _oracle_prediction(self, name: str) -> Prediction:
         cam, pose = self.scene.camera(name), self.scene.pose(name)
         rng = np.random.default_rng([self.seed, self.scene.names.index(name)])
         h, w = cam.height // STRIDE, cam.width // STRIDE
@@ -151,7 +154,5 @@ class OracleLocalizer(Localizer):
         heat = np.where(bad, rng.uniform(0.0, 0.55, h * w), rng.uniform(0.45, 1.0, h * w))
         if hard:
             heat = rng.uniform(0.0, 1.0, h * w)
-        pred = Prediction(heat.reshape(h, w).astype(np.float32), xyz.reshape(h, w, 3).astype(np.float32), uv,
+        return Prediction(heat.reshape(h, w).astype(np.float32), xyz.reshape(h, w, 3).astype(np.float32), uv,
                           network_ms=0.0)
-        self._cache[name] = pred
-        return pred
