@@ -9,7 +9,7 @@ SYSTEM_SITE_PACKAGES ?= 0
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.pixviz-installed
 
-.PHONY: install test demo bench clean
+.PHONY: install test lint demo bench clean
 
 install: $(STAMP)
 
@@ -24,7 +24,11 @@ $(STAMP): pyproject.toml
 	@touch $(STAMP)
 
 test: $(STAMP)
+	$(BIN)/ruff check .
 	PIXVIZ_PROGRESS=0 $(BIN)/python -m pytest -q
+
+lint: $(STAMP)
+	$(BIN)/ruff check .
 
 demo: $(STAMP)
 	$(BIN)/pixviz demo

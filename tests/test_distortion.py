@@ -23,9 +23,9 @@ from pixviz.runs.comparison import run_compare
 from pixviz.runs.localize_split import LocalizeConfig, open_localizer
 from pixviz.synth import generate
 from pixviz.synth.config import preset
-from pixviz.train import loop as trainer
 from pixviz.train.coord_eval import cell_ground_truth, coord_errors
 from pixviz.train.dataset import TrainingSet
+from pixviz.train.loop import main as train
 from pixviz.train.presets import preset as train_preset
 
 K1 = -0.15
@@ -42,7 +42,7 @@ def pair(tmp_path_factory):
                       test_per_seq=6, supersample=2)
         scene_dir = generate.main(conf, root / "scene")
         ckpt = root / "tiny.ckpt"
-        trainer.main(dataclasses.replace(train_preset("tiny"), iters_3d=200, iters_joint=100), scene_dir, ckpt)
+        train(dataclasses.replace(train_preset("tiny"), iters_3d=200, iters_joint=100), scene_dir, ckpt)
         out[k1] = (load_scene(scene_dir), ckpt)
     return out
 

@@ -11,11 +11,12 @@ import torch.nn.functional as F
 from pixviz.core.checkpoint import load_checkpoint, read_checkpoint
 from pixviz.core.network import build_model, get_config, patch_at, unfold_patches
 from pixviz.data.scene import load_scene
-from pixviz.train import loop as trainer
 from pixviz.train.buffer_mapping import head_network
 from pixviz.train.dataset import AugmentConfig, TrainingSet
 from pixviz.train.head_fit import HeadFit, clamp_px, fit_head, mapping_loss
+from pixviz.train.loop import main as train
 from pixviz.train.pixel_buffer import build_buffer
+from pixviz.train.presets import preset
 
 
 def _cell_centres(h, w, stride):
@@ -115,7 +116,7 @@ def test_mapping_loss_is_zero_at_the_truth_and_pulls_points_behind_the_camera():
 def test_head_fits_on_the_tiny_scene_and_the_frozen_network_does_not_change(scene, tiny_scene, tmp_path):
     torch.manual_seed(0)
     base = build_model("tiny", np.zeros(3), 10.0)
-    conf = dataclasses.replace(trainer.preset("tiny"), mapping="buffer", head_width=64, head_layers=2)
+    conf = dataclasses.replace(preset("tiny"), mapping="buffer", head_width=64, head_layers=2)
     model = head_network(base, conf)
     frozen = {k: v.clone() for k, v in model.state_dict().items() if not k.startswith("coord_head.")}
     data = TrainingSet(scene, model.conf, threads=1)
@@ -131,10 +132,10 @@ def test_head_fits_on_the_tiny_scene_and_the_frozen_network_does_not_change(scen
 
 def test_train_mapping_buffer_writes_a_checkpoint_that_reloads_with_its_head(tiny_scene, tiny_ckpt, tmp_path):
     out = tmp_path / "mapped.pt"
-    conf = dataclasses.replace(trainer.preset("tiny"), mapping="buffer", encoder_from=str(tiny_ckpt), head_width=32,
+    conf = dataclasses.replace(preset("tiny"), mapping="buffer", encoder_from=str(tiny_ckpt), head_width=32,
                                head_layers=2, head_iters=30, head_batch=256, buffer_passes=1, buffer_cells=16,
                                num_threads=1, device="cpu")
-    trainer.main(conf, tiny_scene, out)
+    train(conf, tiny_scene, out)
     data = read_checkpoint(out)
     assert data["stage"] == "head" and data["finished"]
     assert set(data["extra"]["mapping_minutes"]) == {"end2end", "buffer", "head"}
@@ -145,7 +146,7 @@ def test_train_mapping_buffer_writes_a_checkpoint_that_reloads_with_its_head(tin
         assert torch.equal(model.state_dict()[k], v), k
     # --resume on a mapped checkpoint does nothing
     before = out.stat().st_mtime_ns
-    trainer.main(conf, tiny_scene, out, resume=True)
+    train(conf, tiny_scene, out, resume=True)
     assert out.stat().st_mtime_ns == before
 
 
@@ -170,7 +171,7 @@ def test_standardized_head_takes_the_buffer_statistics_and_round_trips(scene, ti
     from pixviz.core.checkpoint import save_checkpoint
 
     torch.manual_seed(0)
-    conf = dataclasses.replace(trainer.preset("tiny"), mapping="buffer", head_width=32, head_layers=2,
+    conf = dataclasses.replace(preset("tiny"), mapping="buffer", head_width=32, head_layers=2,
                                head_features="pyramid", head_patch=1, head_standardize=True)
     model = head_network(build_model("tiny", np.zeros(3), 10.0), conf)
     data = TrainingSet(scene, model.conf, scene.train_names[:8], threads=1)

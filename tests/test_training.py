@@ -16,9 +16,12 @@ from pixviz.core.losses import project_points
 from pixviz.core.network import CONFIGS, PixSelectNet
 from pixviz.data.geometry import Pose
 from pixviz.data.scene import load_scene
-from pixviz.train import loop as trainer
 from pixviz.train.coord_eval import coord_errors, scene_coord_error
 from pixviz.train.dataset import TrainingSet, make_sample
+from pixviz.train.distributed import shutdown
+from pixviz.train.loop import main as train
+from pixviz.train.precision import use_bf16
+from pixviz.train.presets import preset
 from pixviz.util.errors import PixvizError
 
 from .helpers import run_cli, temple_subset
@@ -41,7 +44,7 @@ def scene_dir(request, tmp_path_factory):
 
 
 def tiny(**changes):
-    conf = trainer.preset("tiny")
+    conf = preset("tiny")
     return dataclasses.replace(conf, device="cpu", num_threads=1, **changes)
 
 
@@ -50,8 +53,8 @@ def trained(scene_dir, tmp_path_factory):
     """A tiny training with its per-step losses."""
     out = tmp_path_factory.mktemp("ckpt") / "tiny.ckpt"
     steps = []
-    trainer.main(tiny(iters_3d=150, iters_joint=150), scene_dir, out,
-                 on_step=lambda it, stage, losses, model: steps.append((it, stage, dict(losses))))
+    train(tiny(iters_3d=150, iters_joint=150), scene_dir, out,
+          on_step=lambda it, stage, losses, model: steps.append((it, stage, dict(losses))))
     return out, steps
 
 
@@ -105,7 +108,7 @@ def test_checkpoint_round_trip(trained, scene_dir):
 def test_resume_continues_exactly(scene_dir, tmp_path):
     conf = tiny(iters_3d=6, iters_joint=6, log_every=2)
     full = tmp_path / "full.ckpt"
-    trainer.main(conf, scene_dir, full)
+    train(conf, scene_dir, full)
 
     part = tmp_path / "part.ckpt"
 
@@ -114,11 +117,11 @@ def test_resume_continues_exactly(scene_dir, tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        trainer.main(conf, scene_dir, part, on_step=interrupt)
+        train(conf, scene_dir, part, on_step=interrupt)
     ck = read_checkpoint(part)
     assert ck["iteration"] == 8 and not ck["finished"]
     seen = []
-    trainer.main(conf, scene_dir, part, resume=True, on_step=lambda it, *a: seen.append(it))
+    train(conf, scene_dir, part, resume=True, on_step=lambda it, *a: seen.append(it))
     assert seen == [9, 10, 11, 12]
     a, b = read_checkpoint(full), read_checkpoint(part)
     assert b["iteration"] == 12 and b["finished"]
@@ -126,7 +129,7 @@ def test_resume_continues_exactly(scene_dir, tmp_path):
         torch.testing.assert_close(a["model"][k], b["model"][k], rtol=1e-5, atol=1e-6)
     # resuming a finished training does nothing
     seen.clear()
-    trainer.main(conf, scene_dir, part, resume=True, on_step=lambda it, *a: seen.append(it))
+    train(conf, scene_dir, part, resume=True, on_step=lambda it, *a: seen.append(it))
     assert seen == []
 
 
@@ -232,9 +235,9 @@ def _ddp_worker(rank, world, port, scene_dir, tmp):
             torch.save({k: v.detach().clone() for k, v in model.state_dict().items()}, Path(tmp) / f"rank{rank}.pt")
 
     try:
-        trainer.main(conf, Path(scene_dir), Path(tmp) / "ddp.ckpt", on_step=dump)
+        train(conf, Path(scene_dir), Path(tmp) / "ddp.ckpt", on_step=dump)
     finally:
-        trainer.shutdown()
+        shutdown()
 
 
 def test_cli_train_and_rerun_flag(scene_dir, tmp_path):
@@ -243,11 +246,7 @@ def test_cli_train_and_rerun_flag(scene_dir, tmp_path):
                    "--device", "cpu", "--rerun", check=True)
     assert out.is_file() and read_checkpoint(out)["iteration"] == 5
     assert "train: 5 iterations" in proc.stdout and "median scene-coordinate error" in proc.stdout
-    import importlib.util
-
-    spec = importlib.util.find_spec("pixviz.rerun_log")
-    if spec is None or not hasattr(importlib.import_module("pixviz.rerun_log"), "training_hook"):
-        assert "not available yet" in proc.stderr or "no training_hook" in proc.stderr  # said so, trained anyway
+    assert "--rerun: recording to" in proc.stderr and out.with_suffix(".rrd").is_file()
     proc = run_cli("train", tmp_path / "nowhere", "--out", out)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
 
@@ -292,9 +291,9 @@ def test_scene_coord_error_against_gt_depth(scene_dir, tmp_path):
 
 
 def test_heatmap_branch_gets_its_own_schedule_in_stage_two():
-    from pixviz.train.loop import heatmap_learning_rate, learning_rate
+    from pixviz.train.schedule import heatmap_learning_rate, learning_rate
 
-    conf = dataclasses.replace(trainer.preset("cpu"), iters_3d=1000, iters_joint=500, lr=1e-3, warmup=50)
+    conf = dataclasses.replace(preset("cpu"), iters_3d=1000, iters_joint=500, lr=1e-3, warmup=50)
     # stage 1: the heatmap branch is frozen; its rate follows the global schedule
     assert heatmap_learning_rate(conf, 10) == learning_rate(conf, 10)
     # stage 2 starts from the global tail for the rest of the network ...
@@ -308,7 +307,7 @@ def test_heatmap_branch_gets_its_own_schedule_in_stage_two():
 
 
 def test_bf16_autocast_keeps_float32_outputs_and_agrees_with_fp32(scene_dir):
-    from pixviz.train.loop import compute_losses, make_batch
+    from pixviz.train.step import compute_losses, make_batch
 
     data = TrainingSet(load_scene(scene_dir), CONFIGS["tiny"])
     conf = tiny()
@@ -337,6 +336,6 @@ def test_auto_precision_takes_bf16_only_with_native_bf16_instructions(monkeypatc
     monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
     monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
     cpu = torch.device("cpu")
-    assert trainer.use_bf16(trainer.preset("cpu"), cpu) is expected
-    assert trainer.use_bf16(dataclasses.replace(trainer.preset("cpu"), precision="bf16"), cpu) is True
-    assert trainer.use_bf16(dataclasses.replace(trainer.preset("cpu"), precision="fp32"), cpu) is False
+    assert use_bf16(preset("cpu"), cpu) is expected
+    assert use_bf16(dataclasses.replace(preset("cpu"), precision="bf16"), cpu) is True
+    assert use_bf16(dataclasses.replace(preset("cpu"), precision="fp32"), cpu) is False

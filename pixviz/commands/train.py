@@ -41,12 +41,14 @@ def run(args: argparse.Namespace) -> int:
 
     base = preset(args.config)
     conf = dataclass_from_args(base, argparse.Namespace(**{k: v for k, v in vars(args).items() if k != "config"}))
-    from pixviz.train import loop as trainer
+    from pixviz.train.distributed import is_main_process, shutdown
+    from pixviz.train.loop import main as train
+    from pixviz.train.report import summarize
 
     try:
-        out = trainer.main(conf, args.scene, args.out, resume=args.resume)
-        if trainer.is_main_process():
-            print(trainer.summarize(out, args.scene, device=conf.device))
+        out = train(conf, args.scene, args.out, resume=args.resume)
+        if is_main_process():
+            print(summarize(out, args.scene, device=conf.device))
     finally:
-        trainer.shutdown()
+        shutdown()
     return 0

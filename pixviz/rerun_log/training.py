@@ -2,7 +2,7 @@
 error over the iterations (timeline ``iteration``).
 
 :func:`training_logger` returns the trainer's ``on_step(iteration, stage, losses, model)`` callback;
-:func:`training_hook` is what ``pixviz train --rerun`` calls (see :func:`pixviz.train.loop._rerun_hook`): it records
+:func:`training_hook` is what ``pixviz train --rerun`` calls (from :func:`pixviz.train.loop.main`): it records
 to ``CKPT.rrd`` beside the checkpoint, with the ``training`` layout, and also streams to a running viewer when
 ``PIXVIZ_RERUN_URL`` holds its gRPC address (``rerun+http://127.0.0.1:9876/proxy``).
 :func:`log_history` logs a checkpoint's saved curve (what ``pixviz record`` adds to a localization recording).

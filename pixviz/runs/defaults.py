@@ -81,8 +81,9 @@ def ensure_checkpoint(scene_path: Path, preset: Preset = "default", *, retrain: 
 
         if read_checkpoint(cached).get("finished", True):
             return cached
-    from pixviz.train import loop as trainer
+    from pixviz.train.loop import main as train
+    from pixviz.train.presets import preset as train_preset
 
     print(f"demo: training the {TRAIN_CONFIG[preset]} network on {scene_path.name} -> {cached} (once)")
-    trainer.main(trainer.preset(TRAIN_CONFIG[preset]), scene_path, cached, resume=cached.is_file() and not retrain)
+    train(train_preset(TRAIN_CONFIG[preset]), scene_path, cached, resume=cached.is_file() and not retrain)
     return cached

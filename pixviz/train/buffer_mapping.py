@@ -49,7 +49,7 @@ def head_network(base: PixSelectNet, conf: TrainConfig) -> PixSelectNet:
 def _frozen_base(conf: TrainConfig, scene, scene_dir: Path, out: Path, resume: bool,
                  net_conf: NetConfig | None) -> tuple[PixSelectNet, dict, float]:
     """Step 1: the network to freeze, its checkpoint dict, and the minutes spent training it here."""
-    from pixviz.train import loop as trainer
+    from pixviz.train.loop import main as train_end_to_end
 
     if conf.encoder_from:
         src = Path(conf.encoder_from)
@@ -58,7 +58,7 @@ def _frozen_base(conf: TrainConfig, scene, scene_dir: Path, out: Path, resume: b
             _logger.warning("%s was trained on another scene: its heatmap branch is that scene's", src)
         return model_from_checkpoint(data, src), data, 0.0
     t0 = time.perf_counter()
-    trainer.main(dataclasses.replace(conf, mapping="end2end"), scene_dir, out, resume=resume, net_conf=net_conf)
+    train_end_to_end(dataclasses.replace(conf, mapping="end2end"), scene_dir, out, resume=resume, net_conf=net_conf)
     data = read_checkpoint(out)
     return model_from_checkpoint(data, out), data, (time.perf_counter() - t0) / 60.0
 

@@ -22,7 +22,8 @@ STRATEGY_HINTS = {
 
 
 class SettingsControls:
-    """The handles of one settings set; ``on_change`` is called after any of them changes.
+    """The handles of one settings set; ``on_change`` (or one given to :meth:`on_update`) is called after any of
+    them changes.
 
     Args:
         gui: ``server.gui`` (the controls go into the current container).
@@ -31,7 +32,7 @@ class SettingsControls:
     """
 
     def __init__(self, gui: viser.GuiApi, initial: Settings, strategies: list[str],
-                 on_change: Callable[[viser.GuiEvent | None], None]) -> None:
+                 on_change: Callable[[viser.GuiEvent | None], None] | None = None) -> None:
         s, p = initial.select, initial.pnp
         self._base = initial
         strategy = s.strategy if s.strategy in strategies else strategies[0]
@@ -47,10 +48,15 @@ class SettingsControls:
                                      hint="RANSAC inlier threshold (pixels)")
         self.iterations = gui.add_number("RANSAC iterations", int(p.iterations), min=1, max=100000, step=1)
         self.handles = [self.strategy, self.threshold, self.nms, self.max_kps, self.pnp, self.reproj, self.iterations]
-        for h in self.handles:
-            h.on_update(on_change)
+        if on_change is not None:
+            self.on_update(on_change)
         self.strategy.on_update(lambda _e: self._enable())
         self._enable()
+
+    def on_update(self, callback: Callable[[viser.GuiEvent | None], None]) -> None:
+        """Call ``callback`` after any of the handles changes."""
+        for h in self.handles:
+            h.on_update(callback)
 
     def _enable(self) -> None:
         st = self.strategy.value
@@ -77,6 +83,15 @@ class SettingsControls:
             if k not in names:
                 raise KeyError(f"unknown setting {k!r}")
             names[k].value = v
+
+
+def initial_settings(a: Settings | None, b: Settings | None, strategies: list[str]) -> tuple[Settings, Settings]:
+    """Settings A (default ones; a strategy not offered becomes the first offered) and B (default:
+    :func:`default_settings_b`)."""
+    a = a or Settings()
+    if a.select.strategy not in strategies:
+        a = Settings(dataclasses.replace(a.select, strategy=strategies[0]), a.pnp)
+    return a, b or default_settings_b(a, strategies)
 
 
 def default_settings_b(a: Settings, strategies: list[str]) -> Settings:
