@@ -32,6 +32,18 @@ def test_sift_map_from_database(temple12):
     assert set(m.point_ids_M) == set(temple12.points["ids"])
 
 
+def test_reading_the_sift_map_leaves_the_database_untouched(temple12, tmp_path):
+    db = temple12.root / "database.db"
+    before = (db.read_bytes(), db.stat().st_mtime_ns)
+    load_sift_map(temple12)
+    assert (db.read_bytes(), db.stat().st_mtime_ns) == before  # pycolmap.Database.open rewrote it
+    broken = tmp_path / "scene"
+    broken.mkdir()
+    (broken / "database.db").write_bytes(b"not a database" * 100)
+    with pytest.raises(PixvizError, match="unreadable mapping database"):
+        load_sift_map(dataclasses.replace(temple12, root=broken))
+
+
 def test_sift_localizes_test_images(temple12):
     loc = Localizer(temple12, model=None)
     extent = temple12.extent()

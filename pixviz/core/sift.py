@@ -8,9 +8,12 @@ matches go to the same PnP backends as the learned strategies.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import sqlite3
 import time
 from dataclasses import dataclass
+from pathlib import Path
 
 import cv2
 import numpy as np
@@ -43,6 +46,31 @@ class SiftMap:
         return int(self.descriptors_MD.shape[0] * self.descriptors_MD.shape[1])
 
 
+@contextlib.contextmanager
+def _read_only(db_path: Path):
+    """COLMAP's database opened read-only. (``pycolmap.Database.open`` rewrites the file even to read it: a scene's
+    database changed content and time on every ``sift`` run.)"""
+    con = sqlite3.connect(f"{Path(db_path).resolve().as_uri()}?mode=ro", uri=True)
+    try:
+        yield con
+    except sqlite3.DatabaseError as e:
+        raise PixvizError(f"unreadable mapping database ({e})", path=db_path) from None
+    finally:
+        con.close()
+
+
+def _descriptors(con: sqlite3.Connection, image_id: int, db_path: Path) -> np.ndarray | None:
+    """The image's SIFT descriptors, ``(rows, 128)`` uint8 as COLMAP stores them; None when it has none."""
+    row = con.execute("SELECT rows, cols, data FROM descriptors WHERE image_id = ?", (int(image_id),)).fetchone()
+    if row is None or not row[0]:
+        return None
+    rows, cols, data = row
+    if cols != 128 or len(data) != rows * cols:
+        raise PixvizError(f"descriptors of image {image_id} are not 128-d uint8 SIFT ({rows} x {cols}, "
+                          f"{len(data)} bytes)", path=db_path)
+    return np.frombuffer(data, np.uint8).reshape(rows, cols)
+
+
 def load_sift_map(scene) -> SiftMap:
     """Read the descriptors of every observation of every 3D point from ``SCENE/database.db``.
 
@@ -52,22 +80,19 @@ def load_sift_map(scene) -> SiftMap:
     db_path = scene.root / DATABASE_NAME
     if not db_path.is_file():
         raise PixvizError("no mapping database (database.db): run `pixviz map` on the scene first", path=db_path)
-    db = pycolmap.Database.open(db_path)
-    try:
-        descs, pids = [], []
+    descs, pids = [], []
+    with _read_only(db_path) as con:
         for name in scene.train_names:
             img = scene.image(name)
             idx = np.array([k for k, p in enumerate(img.points2D) if p.has_point3D()], dtype=np.int64)
-            if not len(idx) or not db.exists_descriptors(img.image_id):
+            d = _descriptors(con, img.image_id, db_path) if len(idx) else None
+            if d is None:
                 continue
-            d = np.asarray(db.read_descriptors(img.image_id).data)
             if len(d) < len(img.points2D):
                 raise PixvizError(f"database descriptors of {name} do not match the model; re-run `pixviz map`",
                                   path=db_path)
             descs.append(d[idx])
             pids.append(np.array([img.points2D[int(k)].point3D_id for k in idx], dtype=np.int64))
-    finally:
-        db.close()
     if not descs:
         raise PixvizError("the map has no 3D points with descriptors", path=db_path)
     point_ids = np.concatenate(pids)
