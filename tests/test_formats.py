@@ -203,3 +203,136 @@ def test_cli_info_json_templering():
     info = json.loads(proc.stdout)
     assert (info["n_train"], info["n_test"], info["n_points3D"]) == (36, 11, 0)
     assert info["mean_track_length"] == 0.0 and 0.1 < info["extent"] < 10
+
+
+# --- NVM radial distortion and the focal fallback of a Cambridge scene -------------------------------------------
+def _nvm_measurement(focal: float, radial: float, R: np.ndarray, center: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """Where VisualSFM's NVM camera model puts world points ``X``: pixels from the image centre, written by hand
+    from the format's definition, independently of pixviz's camera conversion.
+
+    An NVM camera is ``focal, world-to-camera R, centre C, r``; its one radial coefficient applies to the
+    *measured* point m (pixels from the image centre, as the observations are stored), normalized by the focal
+    length (VisualSFM/PBA's ``SetNormalizedMeasurementDistortion(r)``, i.e. ``r / f^2`` per pixel^2):
+
+        f * (x/z, y/z) = m * (1 + r * |m|^2 / f^2)      with (x, y, z) = R (X - C)
+
+    So a projection solves, for rho = |m| / f, the cubic  rho * (1 + r * rho^2) = |(x/z, y/z)|  (Newton from
+    the undistorted radius); m points the same way as (x/z, y/z). For r > 0 measured points lie closer to the
+    centre than the pinhole projection (barrel distortion).
+    """
+    Xc = (X - center) @ R.T
+    n = Xc[:, :2] / Xc[:, 2:3]
+    n_abs = np.linalg.norm(n, axis=1)
+    rho = n_abs.copy()
+    for _ in range(50):
+        rho -= (rho * (1 + radial * rho**2) - n_abs) / (1 + 3 * radial * rho**2)
+    assert np.abs(rho * (1 + radial * rho**2) - n_abs).max() < 1e-12
+    return focal * n * (rho / np.where(n_abs > 0, n_abs, 1))[:, None]
+
+
+def _write_radial_scene(root, focals, radials, n_test=2, w=160, h=120, nvm_cameras=True):
+    """A Cambridge-format scene whose train cameras (in the NVM) have ``focals``/``radials``; the observations
+    are the NVM model's measurements of points spread up to ``0.6`` from the axis (normalized)."""
+    rng = np.random.default_rng(3)
+    train, test, cams, obs = [], [], [], {}
+    poses = [Pose.look_at([0.3 * k - 0.3, 0.1 * k, 0], [0, 0, 10], up=(0, -1, 0)) for k in range(len(focals))]
+    # points: rays of the first camera within 0.6 of its axis (normalized), at depths 8..12
+    n = rng.uniform(-0.42, 0.42, (60, 2))
+    d = rng.uniform(8, 12, 60)
+    X = poses[0].inverse().transform(np.column_stack([n * d[:, None], d]))
+    for k, (pose, f, r) in enumerate(zip(poses, focals, radials)):
+        name = f"seq1/frame{k:05d}.png"
+        train.append((name, pose))
+        cams.append(nvm.NvmCamera(name.replace(".png", ".jpg"), f, pose, r))
+        obs[k] = _nvm_measurement(f, r, pose.R, pose.center, X)
+    for k in range(n_test):
+        test.append((f"seq2/frame{k:05d}.png", Pose.look_at([0.2 * k, -0.1, 0.5], [0, 0, 10], up=(0, -1, 0))))
+    for name, _ in train + test:
+        (root / name).parent.mkdir(parents=True, exist_ok=True)
+        write_image(root / name, np.zeros((h, w, 3), np.uint8))
+    points = [nvm.NvmPoint(X[i], np.array([1, 2, 3], np.uint8),
+                           [(k, i, obs[k][i, 0], obs[k][i, 1]) for k in range(len(focals))]) for i in range(len(X))]
+    if nvm_cameras:
+        nvm.write_nvm(root / "reconstruction.nvm", nvm.NvmModel(cams, points))
+    cambridge.write_pose_list(root / "dataset_train.txt", train)
+    cambridge.write_pose_list(root / "dataset_test.txt", test)
+    return X, train, test, obs
+
+
+def test_nvm_radial_projects_as_the_nvm_model(tmp_path):
+    """The scene's camera for an NVM camera with r != 0 puts points where the NVM model (written by hand above)
+    measures them, to the first order of the distortion: a wrong sign, a forgotten coefficient or a coefficient
+    in the wrong units leaves (at least) the whole distortion displacement, up to 1.5-2.3 px here, as error."""
+    real = nvm.read_nvm(FORMATS / "nvm" / "aachen_cvpr2018_db.nvm").cameras
+    # The real cameras' r (0.079-0.086, focal 1084-1557 px on 1600 px images): the same field of view at 160 px.
+    w, h = 160, 120
+    focals = [c.focal * w / 1600 for c in real]
+    radials = [c.radial for c in real]
+    X, train, _, obs = _write_radial_scene(tmp_path, focals, radials, w=w, h=h)
+    scene = load_scene(tmp_path)
+    for k, (name, pose) in enumerate(train):
+        cam = scene.camera(name)
+        assert cam.model.name == "SIMPLE_RADIAL" and (cam.width, cam.height) == (w, h)
+        np.testing.assert_allclose(cam.params[:3], [focals[k], w / 2, h / 2])
+        nvm_px = obs[k] + [w / 2, h / 2]  # the NVM model's measurement as a COLMAP pixel
+        uv, xyz, _ = scene.observations(name)
+        np.testing.assert_allclose(uv, nvm_px, atol=1e-5)  # observations kept as measured (distorted)
+        code_px, depth = project(cam, scene.pose(name), xyz)
+        assert (depth > 0).all()
+        Xc = pose.transform(xyz)
+        pinhole_px = focals[k] * Xc[:, :2] / Xc[:, 2:3] + [w / 2, h / 2]
+        displacement = np.linalg.norm(nvm_px - pinhole_px, axis=1)
+        error = np.linalg.norm(code_px - nvm_px, axis=1)
+        assert displacement.max() > 1.0  # the distortion matters at this size
+        big = displacement > 0.05
+        assert big.sum() > 20
+        # first order: error / displacement is about 3 r |n|^2 (0.09 at |n| = 0.6); a wrong sign gives 2, none 1
+        assert (error[big] / displacement[big]).max() < 0.15, (error / np.maximum(displacement, 1e-12)).max()
+        # and the other way: a measured pixel undistorts onto the ray of its 3D point
+        ray = np.asarray(cam.cam_from_img(np.ascontiguousarray(nvm_px)))
+        ideal = Xc[:, :2] / Xc[:, 2:3]
+        assert (np.linalg.norm(ray - ideal, axis=1)[big] * focals[k] / displacement[big]).max() < 0.15
+
+
+def test_cambridge_focal_fallback(tmp_path):
+    """Test images are not in the NVM: they get the train cameras' median focal and no distortion; with no NVM
+    at all, a 60-degree horizontal field of view."""
+    w, h = 160, 120
+    _, train, test, _ = _write_radial_scene(tmp_path, [100.0, 130.0, 170.0], [0.05, 0.06, 0.07], w=w, h=h)
+    scene = load_scene(tmp_path)
+    assert [scene.camera(n).params[0] for n, _ in train] == pytest.approx([100.0, 130.0, 170.0])
+    for name, _ in test:
+        cam = scene.camera(name)
+        np.testing.assert_allclose(cam.params, [130.0, w / 2, h / 2, 0.0])  # the median of 100, 130, 170
+        # a pinhole camera: a point 1 unit right of the axis at depth 130 lands 1 px right of the centre
+        assert np.allclose(cam.img_from_cam(np.array([[1.0, -2.0, 130.0]])), [[w / 2 + 1, h / 2 - 2]])
+
+    bare = tmp_path / "no_nvm"
+    bare.mkdir()
+    _write_radial_scene(bare, [100.0], [0.0], w=w, h=h, nvm_cameras=False)
+    scene = load_scene(bare)
+    assert scene.num_points3D == 0
+    for name in scene.names:
+        cam = scene.camera(name)
+        f = cam.params[0]
+        assert np.degrees(2 * np.arctan(w / 2 / f)) == pytest.approx(60.0)  # horizontal field of view
+        assert cam.params[3] == 0.0
+
+
+@pytest.mark.parametrize("focal,match", [("0", "focal length 0.0 is not positive"),
+                                         ("-1084.59", "focal length -1084.59 is not positive"),
+                                         ("nan", "non-finite value"), ("f", "non-numeric value"),
+                                         (None, "camera line needs 11 fields")])
+def test_nvm_bad_or_missing_focal_names_the_line(tmp_path, focal, match):
+    lines = (FORMATS / "nvm" / "aachen_cvpr2018_db.nvm").read_text().splitlines()
+    fields = lines[4].split()  # the second camera, line 5
+    if focal is None:
+        del fields[1]
+    else:
+        fields[1] = focal
+    lines[4] = " ".join(fields)
+    bad = tmp_path / "bad.nvm"
+    bad.write_text("\n".join(lines) + "\n")
+    with pytest.raises(PixvizError, match=match) as e:
+        nvm.read_nvm(bad)
+    assert e.value.line == 5 and e.value.path == bad

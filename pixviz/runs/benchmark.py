@@ -71,13 +71,14 @@ def bench_pnp(repeats: int) -> dict[str, dict[str, float]]:
     return out
 
 
-def bench_network(repeats: int, device: str) -> dict[str, Any]:
+def bench_network(repeats: int, device: str, networks: list[str] | None = None) -> dict[str, Any]:
+    """Forward times of the network configs ``networks`` (default: every config in ``CONFIGS``)."""
     import torch
 
     from pixviz.core.network import CONFIGS, build_model, count_parameters
 
     out: dict[str, Any] = {}
-    jobs = [(c, h) for c in CONFIGS for h in NETWORK_HEIGHTS]
+    jobs = [(c, h) for c in (CONFIGS if networks is None else networks) for h in NETWORK_HEIGHTS]
     for name, height in progress.bar(jobs, desc="bench: network", unit="case"):
         model = build_model(name).to(device).eval()
         width = height * 4 // 3
@@ -138,8 +139,9 @@ def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -
 
 
 def main(*, scene: Path | None = None, ckpt: Path | None = None, device: str = "auto", repeats: int = 20,
-         max_queries: int = 20) -> dict[str, Any]:
-    """Run every benchmark and return the figures (SPEC.md's ``bench --json``)."""
+         max_queries: int = 20, networks: list[str] | None = None) -> dict[str, Any]:
+    """Run every benchmark and return the figures (SPEC.md's ``bench --json``); ``networks``: the configs
+    whose forward time is measured (default: all)."""
     import torch
 
     from pixviz.core.inference import resolve_device
@@ -151,7 +153,7 @@ def main(*, scene: Path | None = None, ckpt: Path | None = None, device: str = "
         "pnp_ms": bench_pnp(repeats),
     }
     out["pnp_ratio_4800_over_200"] = {b: v["4800"] / v["200"] for b, v in out["pnp_ms"].items()}
-    out["network_ms"] = bench_network(max(3, repeats // 4), device)
+    out["network_ms"] = bench_network(max(3, repeats // 4), device, networks)
     if scene is not None and ckpt is not None:
         loc = bench_localize(scene, ckpt, device, max_queries)
         out["localize"] = loc
