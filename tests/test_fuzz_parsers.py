@@ -103,24 +103,32 @@ def test_fuzz_binary_garbage(tmp_path, data):
             check_error(e, path)
 
 
-TEMPLE_FILES = {f: (TEMPLE / f).read_text().splitlines() for f in ("cameras.txt", "images.txt")}
+@pytest.mark.parametrize("which", ["cameras.txt", "images.txt", "train.txt"])
+def test_fuzz_colmap_text_model_and_split(tmp_path_factory, which):
+    """The whole file mutated (images.txt too: cut short, its images would no longer hold train.txt's names and
+    nothing could load); over the examples, both outcomes must occur: loads, and a clean one-line error."""
+    lines = (TEMPLE / which).read_text().splitlines()
+    outcomes = {"loads": 0, "error": 0}
 
+    @FUZZ
+    @given(data=st.data())
+    def fuzz(data):
+        root = tmp_path_factory.mktemp("colmap")
+        for f in ("cameras.txt", "images.txt", "points3D.txt", "train.txt", "test.txt"):
+            shutil.copyfile(TEMPLE / f, root / f)
+        (root / which).write_text(data.draw(mutated(lines)))
+        try:
+            scene = load_scene(root)
+        except PixvizError as e:
+            check_error(e, root / which)
+            assert e.line is not None or "not a text file" in str(e), str(e)
+            outcomes["error"] += 1
+        else:
+            assert len(scene.names) > 0 and scene.train_names
+            outcomes["loads"] += 1
 
-@FUZZ
-@given(which=st.sampled_from(["cameras.txt", "images.txt", "train.txt"]), data=st.data())
-def test_fuzz_colmap_text_model_and_split(tmp_path_factory, which, data):
-    root = tmp_path_factory.mktemp("colmap")
-    for f in ("cameras.txt", "images.txt", "points3D.txt", "train.txt", "test.txt"):
-        shutil.copyfile(TEMPLE / f, root / f)
-    lines = TEMPLE_FILES[which][:40] if which != "train.txt" else (TEMPLE / "train.txt").read_text().splitlines()
-    text = data.draw(mutated(lines))
-    (root / which).write_text(text)
-    try:
-        scene = load_scene(root)
-        assert len(scene.names) > 0
-    except PixvizError as e:
-        check_error(e, root / which)
-        assert e.line is not None or "not a text file" in str(e), str(e)
+    fuzz()
+    assert outcomes["loads"] > 0 and outcomes["error"] > 0, outcomes
 
 
 @pytest.fixture(scope="module")

@@ -1,6 +1,10 @@
-"""Interruption: a training run killed with SIGKILL leaves a loadable checkpoint, and --resume finishes it."""
+"""Interruption: a training run killed with SIGKILL leaves a loadable checkpoint, and --resume finishes it; a
+`pixviz localize` killed mid-split leaves the previous results whole, and its re-run writes whole files."""
 
+import json
+import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -46,8 +50,69 @@ def test_sigkill_during_training_then_resume(tiny_scene, tmp_path):
     assert its == sorted(its) and its[-1] <= 300  # the curve continues from where the kill left it
 
 
-def test_localize_rerun_gives_the_same_results(tiny_scene):
-    """What a killed and re-run `pixviz localize` relies on: the same inputs give the same results."""
+def _whole_results(out, names):
+    """Both files parse whole: a JSON row per test image in order, a `name qw qx qy qz tx ty tz` line (unit
+    quaternion) per ok row and none other."""
+    rows = [json.loads(line) for line in (out / "results.jsonl").read_text().splitlines()]
+    assert [r["name"] for r in rows] == names
+    assert all(r["status"] == "ok" or r["status"].startswith("failed: ") for r in rows)
+    poses = {}
+    for line in (out / "poses.txt").read_text().splitlines():
+        name, *values = line.split()
+        v = [float(x) for x in values]
+        assert len(v) == 7 and all(map(math.isfinite, v)) and math.isclose(math.hypot(*v[:4]), 1, abs_tol=1e-6)
+        poses[name] = v
+    assert list(poses) == [r["name"] for r in rows if r["status"] == "ok"]
+    return rows
+
+
+def test_sigkill_during_localize_keeps_the_previous_results_then_rerun(tiny_scene, tiny_ckpt, tmp_path):
+    from pixviz.data.scene import load_scene
+
+    names = load_scene(tiny_scene).test_names
+    out = tmp_path / "results"
+    # 5000 RANSAC iterations on all 192 cells make each image take a while, so that the kill below lands inside
+    # the split (the results are written only after the last image); the progress bar tells how far it got.
+    args = ["localize", str(tiny_scene), str(tiny_ckpt), "--out", str(out), "--select", "dense",
+            "--iterations", "5000"]
+    run_cli(*args, check=True)  # a previous run's files in the folder
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert set(before) == {"poses.txt", "results.jsonl"}
+    previous = _whole_results(out, names)
+    proc = subprocess.Popen([sys.executable, "-m", "pixviz", *args], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, env={**os.environ, "PIXVIZ_PROGRESS": "1"})
+    seen, done = b"", 0
+    try:
+        for _ in range(100_000):  # reads of the progress bar until it shows an image done (bounded count)
+            chunk = os.read(proc.stderr.fileno(), 4096)
+            if not chunk:
+                break
+            seen += chunk
+            counts = re.findall(rb"localize:.*?(\d+)/%d " % len(names), seen)
+            done = int(counts[-1]) if counts else 0
+            if done >= 1:
+                proc.send_signal(signal.SIGKILL)
+                break
+    finally:
+        proc.kill()
+        proc.wait()
+    stdout = proc.stdout.read().decode()
+    assert 1 <= done < len(names) and proc.returncode == -signal.SIGKILL, (done, proc.returncode, seen[-500:])
+    assert "localized" not in stdout  # killed before the end of the split
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before  # the previous files whole, nothing beside
+    # The re-run of the killed command writes both files whole.
+    proc = run_cli(*args, check=True)
+    rows = _whole_results(out, names)
+    assert f"localize: {sum(r['status'] == 'ok' for r in rows)}/{len(names)} localized" in proc.stdout
+    assert all(r["pnp"]["iterations"] == 5000 for r in rows)
+    assert [{k: v for k, v in r.items() if k != "timings"} for r in rows] == [  # the same results as before
+        {k: v for k, v in r.items() if k != "timings"} for r in previous]
+    assert sorted(p.name for p in out.iterdir()) == ["poses.txt", "results.jsonl"]
+
+
+def test_localize_twice_gives_the_same_results(tiny_scene):
+    """What a re-run of a killed `pixviz localize` relies on: the same inputs give the same results (in one
+    process, fresh caches each time)."""
     import torch
 
     from pixviz.core.localizer import Localizer

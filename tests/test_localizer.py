@@ -194,13 +194,24 @@ def test_interrupted_results_write_keeps_the_old_files(tmp_path, monkeypatch):
     assert {p.name: p.read_bytes() for p in tmp_path.iterdir()} == before  # old files whole, no temp left
 
 
-def test_cli_compare_json_has_a_row_per_strategy_and_the_paired_claims(tiny_scene, tiny_ckpt):
+def test_cli_compare_json_has_a_row_per_strategy_and_the_paired_claims(tiny_scene, tiny_ckpt, tmp_path):
+    from pixviz.runs.comparison import paired_claim
+
     out = json.loads(run_cli("compare", tiny_scene, tiny_ckpt, "--sets", "pixselect,high,low,dense", "--threshold",
-                             "0", "--json", check=True).stdout)
+                             "0", "--json", "--out", tmp_path, check=True).stdout)
     assert list(out["strategies"]) == ["pixselect", "high", "low", "dense"] and out["n_test"] == 12
-    assert [(c["a"], c["b"]) for c in out["claims"]] == [("high", "low"), ("pixselect", "dense")]
+    claims = {(c["a"], c["b"]): c for c in out["claims"]}
+    assert list(claims) == [("high", "low"), ("pixselect", "dense")]
     for c in out["claims"]:
-        assert c["verdict"] in ("a better", "b better", "no difference", "undetermined")
         assert c["median_a"] == out["strategies"][c["a"]]["median_t_err"]
+    # The untrained net's heatmap starts at 0.5 +- 0.02 (network.py's init, unseeded): no cell scores above high's
+    # 0.7, so every `high` query fails (too few keypoints, infinite error): high vs low cannot be decided.
+    assert out["strategies"]["high"]["n_ok"] == 0 and out["strategies"]["high"]["median_t_err"] == np.inf
+    assert claims[("high", "low")]["verdict"] == "undetermined"
+    # pixselect vs dense: the verdict of the paired bootstrap on the per-query errors the run wrote.
+    t_err = {s: np.array([r["t_err"] if r["status"] == "ok" else np.inf for r in read_results(tmp_path / s)])
+             for s in ("pixselect", "dense")}
+    expected = {"a": "pixselect", "b": "dense", **paired_claim(t_err["pixselect"], t_err["dense"])}
+    assert json.dumps(claims[("pixselect", "dense")]) == json.dumps(expected)  # as JSON: NaN where undetermined
     table = run_cli("compare", tiny_scene, tiny_ckpt, "--sets", "pixselect,dense", check=True).stdout
     assert "pixselect vs dense: median t" in table and "high vs low" not in table  # only the pairs compared

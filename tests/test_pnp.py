@@ -62,11 +62,31 @@ def test_pnp_failures_are_results(views, backend):
     assert "degenerate 3D points (all identical)" in solve(view.uv_N2[:10], same, view.camera, conf).status
     line = view.xyz_N3[0] + np.outer(np.arange(10), [1.0, 2.0, 3.0])
     assert "collinear" in solve(view.uv_N2[:10], line, view.camera, conf).status
-    # every correspondence an outlier: no pose, not an exception
-    rng = np.random.default_rng(1)
-    uv = rng.uniform([0, 0], [640, 480], (50, 2))
-    xyz = rng.uniform(-1, 1, (50, 3)) + [0, 0, 5]
-    res = solve(uv, xyz, view.camera, PnPConfig(backend=backend, reproj_threshold=1.0, iterations=200))
-    assert res.status in ("ok", "failed: RANSAC found no pose")
-    if res.ok:  # a pose from pure noise can only explain a handful of points
-        assert res.n_inliers < 15
+    # Every correspondence an outlier (12 random ones, 1 px): a minimal sample's pose explains its own 3 points
+    # and, by chance, nothing more (measured over 30 seeds: never a 4th), so every backend must fail. pycolmap
+    # returned its 3 sample points as an `ok` pose before pnp.solve required MIN_POINTS inliers.
+    for seed in range(5):
+        rng = np.random.default_rng(seed)
+        uv = rng.uniform([0, 0], [640, 480], (12, 2))
+        xyz = rng.uniform(-1, 1, (12, 3)) + [0, 0, 5]
+        res = solve(uv, xyz, view.camera, PnPConfig(backend=backend, reproj_threshold=1.0, iterations=200))
+        assert res.status in ("failed: RANSAC found no pose", "failed: too few inliers"), (seed, res.status)
+        assert res.pose is None and res.n_inliers == 0
+
+
+def test_pnp_pose_without_min_points_inliers_is_a_failure(views, monkeypatch):
+    """Whatever a backend returns, `ok` needs MIN_POINTS inliers under the returned pose (OpenCV recounts them after
+    its LM refinement, which can leave fewer than RANSAC found: an `ok` with 0 inliers and a pose 33 m off on the
+    default scene before the rule)."""
+    from pixviz.core import pnp
+    from pixviz.data.geometry import Pose
+
+    view = next(iter(views.values()))
+    for kept in (0, pnp.MIN_POINTS - 1, pnp.MIN_POINTS):
+        def backend(uv, xyz, camera, conf, kept=kept):
+            return Pose.identity(), np.arange(len(uv)) < kept
+
+        monkeypatch.setitem(pnp._SOLVERS, "opencv", backend)
+        res = solve(view.uv_N2, view.xyz_N3, view.camera, PnPConfig())
+        assert res.status == ("ok" if kept >= pnp.MIN_POINTS else "failed: too few inliers"), kept
+        assert res.n_inliers == (kept if res.ok else 0)

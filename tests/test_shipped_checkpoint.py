@@ -1,5 +1,6 @@
 """The checkpoint shipped in examples/ (the project's own `cpu` training on the default synthetic scene) still
-loads, fits the scene `pixviz demo` generates, and localizes (gives results) through the normal path."""
+loads, fits the scene `pixviz demo` generates, and on that scene's test views predicts scene coordinates and
+localizes as well as it was measured to."""
 
 from pathlib import Path
 
@@ -36,15 +37,67 @@ def test_shipped_checkpoint_fits_the_default_scene():
     assert CKPT.stat().st_size < 12e6
 
 
-def test_shipped_checkpoint_localizes(tiny_scene):
-    from pixviz.core.inference import predict
-    from pixviz.data.scene import load_scene
+# The first frame of each test walk of the default scene (4 walks): rendered here exactly as `pixviz synth` renders
+# them (byte-identical to the scene's images), without generating the scene (about 3 s in all).
+VIEWS = 4
 
-    model, _ = load_checkpoint(CKPT)
-    scene = load_scene(tiny_scene)
-    name = scene.test_names[0]
-    pred = predict(model, scene.load_rgb(name))
-    assert np.isfinite(pred.coords_hw3).all() and 0 <= pred.heatmap_hw.min() and pred.heatmap_hw.max() <= 1
-    res = localize_prediction(pred, scene.camera(name), SelectConfig(strategy="dense"), PnPConfig(), name=name)
-    assert res.status == "ok" or res.status.startswith("failed: ")
-    assert res.n_keypoints == pred.heatmap_hw.size
+
+@pytest.fixture(scope="module")
+def test_views():
+    """``(scene, [(name, Frame), ...])``: the GT-posed scene and the rendered first frame of each test walk."""
+    from pixviz.synth.cameras import make_camera, sequences
+    from pixviz.synth.config import preset
+    from pixviz.synth.render import Renderer
+    from pixviz.synth.world import World
+
+    conf = preset("default")
+    scene = default_scene_without_rendering()
+    world = World(conf)
+    renderer = Renderer(world, make_camera(conf), conf.supersample)
+    items = [(name, pose, seq.split) for seq in sequences(conf) for name, pose in zip(seq.image_names(), seq.poses)]
+    views = []
+    for index, (name, pose, split) in enumerate(items):  # index: the image's number in the scene (its randomness)
+        if split == "test" and name.endswith("/frame00000.png"):
+            assert name in scene.test_names and np.allclose(scene.pose(name).matrix, pose.matrix)
+            frame = renderer.render(pose, world.frame_geometry(index, pose), world.frame_params(index),
+                                    np.random.default_rng([conf.seed, 4, index]))
+            views.append((name, frame))
+    assert len(views) == VIEWS
+    return scene, views
+
+
+def test_shipped_checkpoint_localizes_its_test_views(test_views):
+    """On the default scene's test views, the shipped network's scene coordinates on the facades are within a
+    metre of GT (measured: pooled median 0.56 m; 0.35 m over the whole test split at the SfM pixels, scene extent
+    85 m), and dense and PixSelect PnP each recover the GT pose to a few metres (measured: medians 2.3 m and
+    2.1 m, worst view 3.5 m)."""
+    from pixviz.core.inference import predict
+    from pixviz.core.localizer import QueryGT
+    from pixviz.data.geometry import unproject
+    from pixviz.synth.world import FACADE, REPETITIVE
+
+    scene, views = test_views
+    model, _ = load_checkpoint(CKPT, scene=scene)
+    errors, t_errs = [], {"dense": [], "pixselect": []}
+    for name, frame in views:
+        pred = predict(model, frame.rgb)
+        assert np.isfinite(pred.coords_hw3).all() and 0 <= pred.heatmap_hw.min() and pred.heatmap_hw.max() <= 1
+        # GT at each output cell: the back-projection of the pixel holding its centre, on a facade (the map's
+        # structure; ground, trees and sky are not what the network is taught on).
+        uv = pred.uv_hw2.reshape(-1, 2)
+        col, row = np.floor(uv[:, 0]).astype(int), np.floor(uv[:, 1]).astype(int)
+        depth = frame.depth[row, col].astype(np.float64)
+        on_facade = np.isin(frame.semantics[row, col], [FACADE, REPETITIVE]) & np.isfinite(depth)
+        assert on_facade.sum() > 100, name
+        gt = unproject(scene.camera(name), scene.pose(name), np.stack([col + 0.5, row + 0.5], 1)[on_facade],
+                       depth[on_facade])
+        errors.append(np.linalg.norm(pred.coords_hw3.reshape(-1, 3)[on_facade] - gt, axis=1))
+        for strategy in t_errs:
+            res = localize_prediction(pred, scene.camera(name), SelectConfig(strategy=strategy), PnPConfig(),
+                                      name=name, gt=QueryGT(pose=scene.pose(name)))
+            assert res.ok, (name, strategy, res.status)
+            t_errs[strategy].append(res.t_err)
+    median = float(np.median(np.concatenate(errors)))
+    assert median < 1.0, median
+    for strategy, errs in t_errs.items():
+        assert np.median(errs) < 4.0 and max(errs) < 8.0, (strategy, errs)

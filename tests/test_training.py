@@ -241,12 +241,34 @@ def _ddp_worker(rank, world, port, scene_dir, tmp):
 
 
 def test_cli_train_and_rerun_flag(scene_dir, tmp_path):
+    from pixviz.rerun_log.readback import read_recording
+
     out = tmp_path / "cli.ckpt"
     proc = run_cli("train", scene_dir, "--out", out, "--config", "tiny", "--iters-3d", "3", "--iters-joint", "2",
-                   "--device", "cpu", "--rerun", check=True)
-    assert out.is_file() and read_checkpoint(out)["iteration"] == 5
+                   "--device", "cpu", "--rerun", check=True, env={"PIXVIZ_RERUN_PROBE_EVERY": "2"})
+    ckpt = read_checkpoint(out)
+    assert out.is_file() and ckpt["iteration"] == 5
     assert "train: 5 iterations" in proc.stdout and "median scene-coordinate error" in proc.stdout
-    assert "--rerun: recording to" in proc.stderr and out.with_suffix(".rrd").is_file()
+    assert f"--rerun: recording to {out.with_suffix('.rrd')}" in proc.stderr
+    # CKPT.rrd: the training layout, a loss point per iteration of each stage, the probe at the first call and
+    # every 2nd iteration; the curves carry the checkpoint's own numbers (its history averages each stage).
+    c = read_recording(out.with_suffix(".rrd"), timeline="iteration")
+    assert c.application_id == "pixviz" and c.blueprints == 1
+    history = {h["stage"]: h for h in ckpt["history"]}
+    assert [h["iteration"] for h in ckpt["history"]] == [3, 5]
+    for stage, its, terms in (("3d", [1, 2, 3], ("l_3d", "l_rep", "total")),
+                              ("joint", [4, 5], ("l_3d", "l_rep", "l_sim", "total"))):
+        for term in terms:
+            rows = c.rows[f"/train/loss/{term}/{stage}"]["Scalars:scalars"]
+            assert [t for t, _ in rows] == its, (term, stage)
+            assert np.mean([v[0] for _, v in rows]) == pytest.approx(history[stage][term], rel=1e-5), (term, stage)
+    assert "/train/loss/l_sim/3d" not in c.entities
+    assert c.steps("/train/other/lr", "Scalars:scalars") == [1, 2, 3, 4, 5]
+    assert c.count("/train/probe/image", "EncodedImage:blob", None) == 1
+    assert c.at("/train/probe/image", "EncodedImage:media_type", None) == ["image/jpeg"]
+    for entity, component in (("/train/probe/heatmap", "Image:buffer"), ("/train/probe/coord_err", "Image:buffer"),
+                              ("/train/probe/metrics/median", "Scalars:scalars")):
+        assert c.steps(entity, component) == [1, 2, 4], entity
     proc = run_cli("train", tmp_path / "nowhere", "--out", out)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
 

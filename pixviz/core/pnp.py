@@ -1,7 +1,8 @@
 """PnP-RANSAC on 2D-3D correspondences: OpenCV (the paper's), pycolmap or PoseLib, distortion included.
 
 All backends take pixel coordinates in the COLMAP convention and a ``pycolmap.Camera``; the pose is world-to-camera.
-A failure is a result with a reason, never an exception.
+A failure is a result with a reason, never an exception; a pose is ``ok`` only with at least ``MIN_POINTS`` inliers
+under the pose returned (after refinement).
 """
 
 from __future__ import annotations
@@ -140,4 +141,8 @@ def solve(uv_N2: np.ndarray, xyz_N3: np.ndarray, camera: pycolmap.Camera, conf: 
         return fail(f"RANSAC error ({str(e).strip().splitlines()[-1][:80]})")
     if pose is None or not pose.is_finite():
         return fail("RANSAC found no pose")
+    if int(mask.sum()) < MIN_POINTS:
+        # The pose returned must keep MIN_POINTS inliers, whichever backend: pycolmap returns its P3P sample's 3
+        # points on pure noise, and OpenCV's inliers are recounted after its LM refinement, which can lose all.
+        return fail("too few inliers")
     return PnPResult(pose, mask, "ok", (time.perf_counter() - t0) * 1e3)

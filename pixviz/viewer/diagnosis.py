@@ -5,15 +5,17 @@ from __future__ import annotations
 import numpy as np
 
 from pixviz.core.localizer import UNRELIABLE_CLASSES, QueryResult
+from pixviz.core.pnp import MIN_POINTS
 
 GOOD_T_REL = 0.01   # a query counts as localized within 1 % of the scene extent
 GOOD_R_DEG = 5.0
-FEW_INLIERS = 15
+FEW_INLIERS = 5
 BAD_3D_REL = 0.02   # median keypoint 3D error above 2 % of the extent
 MANY_UNRELIABLE = 0.3
 
 _HINTS = {
     "too few keypoints": "selection kept almost nothing: lower the threshold or the NMS radius, raise max keypoints",
+    "too few inliers": f"RANSAC's best pose kept fewer than {MIN_POINTS} inliers: the correspondences are mostly wrong",
     "too few matches": "SIFT found too few 2D-3D matches (texture-less image, or the map does not see this view)",
     "non-finite output": "the network produced NaN/inf coordinates",
 }
