@@ -43,7 +43,7 @@ VIEWS = 4
 
 
 @pytest.fixture(scope="module")
-def test_views():
+def rendered_views():
     """``(scene, [(name, Frame), ...])``: the GT-posed scene and the rendered first frame of each test walk."""
     from pixviz.synth.cameras import make_camera, sequences
     from pixviz.synth.config import preset
@@ -66,7 +66,7 @@ def test_views():
     return scene, views
 
 
-def test_shipped_checkpoint_localizes_its_test_views(test_views):
+def test_shipped_checkpoint_localizes_its_test_views(rendered_views):
     """On the default scene's test views, the shipped network's scene coordinates on the facades are within a
     metre of GT (measured: pooled median 0.56 m; 0.35 m over the whole test split at the SfM pixels, scene extent
     85 m), and dense and PixSelect PnP each recover the GT pose to a few metres (measured: medians 2.3 m and
@@ -76,7 +76,7 @@ def test_shipped_checkpoint_localizes_its_test_views(test_views):
     from pixviz.data.geometry import unproject
     from pixviz.synth.world import FACADE, REPETITIVE
 
-    scene, views = test_views
+    scene, views = rendered_views
     model, _ = load_checkpoint(CKPT, scene=scene)
     errors, t_errs = [], {"dense": [], "pixselect": []}
     for name, frame in views:
