@@ -1,7 +1,8 @@
-"""Shared test helpers: paths to ../shared/data and running the CLI."""
+"""Shared test helpers: paths to ../shared/data, running the CLI, and the browser tests' chromium."""
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -53,3 +54,33 @@ def listening_addresses(port: int) -> set[str]:
             if int(p, 16) == port and parts[3] == "0A":  # LISTEN
                 found.add(addr)
     return found
+
+
+def in_ci() -> bool:
+    """``CI=true`` (what CI services set): a missing tool fails the run instead of skipping its tests."""
+    return os.environ.get("CI", "").strip().lower() in ("true", "1", "yes")
+
+
+def require_chromium():
+    """Every browser test starts here: Playwright's sync API and the chromium to launch, as
+    ``(sync_api, executable)``. Without Debian's chromium (``pixviz.util.browser.CHROMIUM``, or
+    ``$PIXVIZ_CHROMIUM``) or Playwright the test is skipped, with the reason; under ``CI=true`` it fails instead,
+    so that a CI image without a browser cannot pass by skipping every browser test."""
+    import pytest
+
+    from pixviz.util import browser
+
+    exe = Path(os.environ.get("PIXVIZ_CHROMIUM") or browser.CHROMIUM)
+    problem = None
+    if not exe.is_file():
+        problem = f"chromium not found at {exe} (Debian's chromium package, or set PIXVIZ_CHROMIUM)"
+    else:
+        try:
+            import playwright.sync_api as sync_api
+        except ImportError as e:
+            problem = f"playwright (python) is not installed: {e}"
+    if problem is not None:
+        if in_ci():
+            pytest.fail(f"browser test under CI=true: {problem}", pytrace=False)
+        pytest.skip(problem)
+    return sync_api, str(exe)

@@ -18,6 +18,7 @@ import numpy as np
 import pycolmap
 import pytest
 import rerun as rr  # noqa: E402  (a required dependency: a broken install must fail, not skip)
+import rerun.blueprint as rrb  # noqa: E402
 
 from pixviz.core.localizer import Localizer, Prediction
 from pixviz.core.pnp import PnPConfig
@@ -25,17 +26,17 @@ from pixviz.core.selection import SelectConfig
 from pixviz.data.geometry import unproject
 from pixviz.data.scene import load_scene
 from pixviz.rerun_log import LAYOUTS, RunRecorder, record_run  # noqa: E402
-from pixviz.rerun_log.common import GREEN, RED  # noqa: E402
+from pixviz.rerun_log.common import GREEN, RED, SLOT_LINE_COLORS  # noqa: E402
 from pixviz.rerun_log.readback import read_recording  # noqa: E402
 
-from .helpers import ROOT, TEMPLE, listening_addresses, run_cli, temple_subset
+from .helpers import ROOT, TEMPLE, listening_addresses, require_chromium, run_cli, temple_subset
 
 pytestmark = pytest.mark.skipif(not TEMPLE.is_dir(), reason="shared data (templeRing_colmap) not found")
 
 N_POINTS = 400
 GREEN_RGBA = (GREEN[0] << 24) | (GREEN[1] << 16) | (GREEN[2] << 8) | 255
 RED_RGBA = (RED[0] << 24) | (RED[1] << 16) | (RED[2] << 8) | 255
-from pixviz.util.browser import BROWSER_ARGS, CHROMIUM, screenshot  # noqa: E402
+from pixviz.util.browser import BROWSER_ARGS, screenshot  # noqa: E402
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -119,7 +120,10 @@ def test_recording_has_expected_entities_and_counts(recorded):
 
     # static scene: the capped cloud (central 98% per axis first), 6 train frustums, upright transform
     assert 250 <= c.count("/world/points", "Points3D:positions", None) <= 300 and stats.n_points <= 300
-    assert len([e for e in c.entities if e.startswith("/world/train/cam_")]) == 6
+    # the train cameras: one entity (one chunk), 8 segments per camera, each named for hover
+    assert [e for e in c.entities if e.startswith("/world/train")] == ["/world/train/cameras"]
+    assert c.count("/world/train/cameras", "LineStrips3D:strips", None) == 6 * 8
+    assert c.at("/world/train/cameras", "LineStrips3D:labels", None) == [n for n in scene.train_names for _ in range(8)]
     assert c.at("/world", "Transform3D:mat3x3", None) is not None
     assert c.at("/", "ViewCoordinates:xyz", None) is not None
 
@@ -205,6 +209,38 @@ def test_layouts_build_and_load(tmp_path):
             bps = reader.blueprints()
             assert len(bps) == 1 and bps[0].application_id == "pixviz" and not reader.recordings()
             assert len(reader.store(store=bps[0])) > 0
+            assert _time_panel(reader.store(store=bps[0])) == (
+                rrb.components.PanelState.Expanded.value, "iteration" if name == "training" else "query")
+
+
+def _time_panel(store) -> tuple[int, str]:
+    """A blueprint's time panel: its state (``rrb.components.PanelState``) and timeline."""
+    for chunk in store.stream():
+        if chunk.entity_path == "/time_panel":
+            batch = chunk.to_record_batch()
+            return (batch.column("TimePanelBlueprint:state").to_pylist()[-1][0],
+                    batch.column("TimePanelBlueprint:timeline").to_pylist()[-1][0])
+    raise AssertionError("the blueprint has no time panel")
+
+
+def test_recording_chunks_few_and_each_on_its_timeline(recorded):
+    """What a web viewer ingests (a few chunks per frame, static ones first) before the first query shows: one
+    chunk for all train cameras (it was two per camera: 600 for the demo's 300, minutes of a static scene in a
+    software-rendered browser); and the queries only on the query timeline, the training curve only on the
+    iteration one (the history used to leave its last iteration set on every query logged after it)."""
+    from rerun.chunk import RrdReader
+
+    path = recorded[0]
+    chunks = list(RrdReader(str(path)).store().stream())
+    assert [ch.entity_path for ch in chunks if ch.is_static and ch.entity_path.startswith("/world/train")] == \
+        ["/world/train/cameras"]
+    timelines = [(ch.entity_path, set(ch.timeline_names) - {"log_time", "log_tick"}) for ch in chunks
+                 if not ch.is_static]
+    assert {e for e, _ in timelines if e.startswith("/train/")}  # the history is there
+    assert all(tl == ({"iteration"} if e.startswith("/train/") else {"query"}) for e, tl in timelines), \
+        sorted((e, sorted(tl)) for e, tl in timelines if tl not in ({"iteration"}, {"query"}))
+    bp = RrdReader(str(path))
+    assert _time_panel(bp.store(store=bp.blueprints()[0])) == (rrb.components.PanelState.Expanded.value, "query")
 
 
 def test_recorder_single_strategy_layouts(small_scene, tmp_path):
@@ -317,16 +353,11 @@ def _scene_is_drawn(png: bytes) -> tuple[bool, str]:
     return ok, f"distinct colours {distinct}, green px {green}, std {std:.1f}"
 
 
-def _browser_or_skip():
-    if not CHROMIUM.is_file():
-        pytest.skip(f"no chromium at {CHROMIUM}: the browser test needs Debian's chromium package")
-    return pytest.importorskip("playwright.sync_api", reason="playwright (python) is not installed")
-
-
-def _wait_until_drawn(sync_api, url: str, shot: Path, timeout: float = 300) -> tuple[bool, str]:
+def _wait_until_drawn(browser_api, url: str, shot: Path, timeout: float = 300) -> tuple[bool, str]:
     """Open ``url`` in headless chromium, screenshot until the 3D view is drawn; the last frame goes to ``shot``."""
+    sync_api, chromium = browser_api
     with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=BROWSER_ARGS)
+        browser = p.chromium.launch(executable_path=chromium, headless=True, args=BROWSER_ARGS)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 800})
             page.goto(url, wait_until="load", timeout=120_000)
@@ -361,7 +392,7 @@ def _assert_group_gone(pgid: int) -> None:
 @pytest.mark.timeout(600)
 def test_web_viewer_draws_the_scene_in_chromium(small_scene, tmp_path):
     """A recording served from 127.0.0.1 (what ``pixviz record --serve`` does) is drawn in a real browser."""
-    sync_api = _browser_or_skip()
+    browser_api = require_chromium()
     from pixviz.rerun_log.serve import WebViewer
 
     loc = OracleLocalizer(small_scene)
@@ -370,7 +401,7 @@ def test_web_viewer_draws_the_scene_in_chromium(small_scene, tmp_path):
                max_points=300)
     with WebViewer([path]) as viewer:
         pgid = os.getpgid(viewer.proc.pid)
-        ok, why = _wait_until_drawn(sync_api, viewer.url, tmp_path / "file.png")
+        ok, why = _wait_until_drawn(browser_api, viewer.url, tmp_path / "file.png")
     assert ok, f"the 3D view was not drawn: {why} (screenshot {tmp_path / 'file.png'})"
     _assert_group_gone(pgid)
 
@@ -379,7 +410,7 @@ def test_web_viewer_draws_the_scene_in_chromium(small_scene, tmp_path):
 @pytest.mark.timeout(600)
 def test_live_stream_is_drawn_in_chromium(small_scene, tmp_path):
     """Streaming into a live web viewer (what ``pixviz view --rerun`` does) reaches a real browser."""
-    sync_api = _browser_or_skip()
+    browser_api = require_chromium()
     from pixviz.rerun_log import APP_ID, QueryLogger, layout, log_scene
     from pixviz.rerun_log.serve import WebViewer
 
@@ -394,11 +425,128 @@ def test_live_stream_is_drawn_in_chromium(small_scene, tmp_path):
             0, {"A": loc.localize(name, SEL, PnPConfig())}, loc.prediction(name))
         rec.flush()
         try:
-            ok, why = _wait_until_drawn(sync_api, viewer.url, tmp_path / "live.png")
+            ok, why = _wait_until_drawn(browser_api, viewer.url, tmp_path / "live.png")
         finally:
             rec.disconnect()
     assert ok, f"the 3D view was not drawn: {why} (screenshot {tmp_path / 'live.png'})"
     _assert_group_gone(pgid)
+
+
+# The inspect layout at 1280 x 800 (egui lays it out the same on every run): the image panel, the translation
+# error plot above its legend, and the expanded time panel's play button and time field (fractions of the page).
+# Collapsed, the time panel is a bar at the bottom with the play button at COLLAPSED_PLAY_BUTTON.
+IMAGE_BOX = (0.605, 0.075, 1.0, 0.35)
+T_ERR_PLOT_BOX = (0.02, 0.665, 0.145, 0.725)
+PLAY_BUTTON = (27 / 1280, 665 / 800)
+TIME_FIELD = (445 / 1280, 665 / 800)
+COLLAPSED_PLAY_BUTTON = (27 / 1280, 786 / 800)
+
+
+def _rgb(png: bytes) -> np.ndarray:
+    import cv2
+
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1].astype(np.int32)
+
+
+def _region(img: np.ndarray, box) -> np.ndarray:
+    H, W = img.shape[:2]
+    return img[int(box[1] * H): int(box[3] * H), int(box[0] * W): int(box[2] * W)]
+
+
+def _image_shown(png: bytes, images: list[np.ndarray]) -> tuple[int, float]:
+    """Which of ``images`` the image panel draws (its index, -1 for none) and how well it matches: the panel's
+    non-background box, correlated (grey levels) with each image resized to it."""
+    import cv2
+
+    r = _region(_rgb(png), IMAGE_BOX)
+    bg = np.median(r[:4, :40].reshape(-1, 3), 0)
+    ys, xs = np.nonzero(np.abs(r - bg).sum(-1) > 40)
+    if len(ys) < 1000:
+        return -1, 0.0
+    crop = cv2.cvtColor(r[ys.min(): ys.max() + 1, xs.min(): xs.max() + 1].astype(np.uint8), cv2.COLOR_RGB2GRAY)
+    corr = []
+    for im in images:
+        t = cv2.cvtColor(cv2.resize(im, crop.shape[::-1], interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
+        corr.append(float(np.corrcoef(crop.ravel().astype(np.float64), t.ravel().astype(np.float64))[0, 1]))
+    best = int(np.nanargmax(corr))
+    return (best, corr[best]) if corr[best] > 0.8 else (-1, corr[best])
+
+
+def _playing(png: bytes, at=PLAY_BUTTON) -> bool:
+    """The time panel's play button at ``at`` is lit (blue): playing, or following the stream."""
+    img = _rgb(png)
+    H, W = img.shape[:2]
+    px = img[int(at[1] * H) - 6: int(at[1] * H) + 6, int(at[0] * W) - 6: int(at[0] * W) + 6].reshape(-1, 3)
+    return bool(((px[:, 2] > 180) & (px[:, 0] < 120)).mean() > 0.3)
+
+
+def _until(page, check, timeout: float):
+    """Screenshots until ``check(png)`` is true (then that screenshot), or the last one after ``timeout``."""
+    deadline = time.monotonic() + timeout
+    while True:
+        png = screenshot(page)
+        if check(png) or time.monotonic() > deadline:
+            return png
+        time.sleep(2)
+
+
+@pytest.mark.slow
+@pytest.mark.timeout(900)
+def test_demo_sized_recording_shows_the_first_query_in_chromium(tmp_path):
+    """The demo's recording size (100 queries x 2 strategies, a training curve, the inspect layout), served as
+    ``pixviz record --serve`` serves it: the queries arrive (not only the static scene), the time panel is
+    expanded, and setting its time to the first query draws that query's image, with the error plot drawn."""
+    sync_api, chromium = require_chromium()
+    from pixviz.rerun_log.serve import WebViewer
+    from pixviz.viewer.oracle import OracleLocalizer as WallOracle
+    from pixviz.viewer.oracle import make_wall_scene
+
+    scene = make_wall_scene(tmp_path / "wall")
+    names = [scene.names[k % len(scene.names)] for k in range(100)]  # 21 images, each a query several times
+    history = [{"iteration": i, "stage": "3d" if i <= 2000 else "joint", "l_3d": 1.0 / i, "total": 1.0 / i,
+                "lr": 1e-3} for i in range(25, 4001, 25)]
+    stats = record_run(tmp_path / "demo.rrd", scene, WallOracle(scene), names, SelectConfig(), PnPConfig(),
+                       compare_with="dense", layout="inspect", history=history)
+    assert stats.n_queries == 100 and stats.n_history == len(history)
+    images = [scene.load_rgb(n) for n in scene.names]
+    first, last = scene.names.index(names[0]), scene.names.index(names[-1])
+    assert first != last
+    shots = tmp_path / "shots"
+    shots.mkdir()
+    with WebViewer([stats.path]) as viewer:
+        with sync_api.sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=chromium, headless=True, args=BROWSER_ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 1280, "height": 800})
+                page.goto(viewer.url, wait_until="load", timeout=120_000)
+                # the time panel shows up with the first data on the query timeline, following the stream
+                png = _until(page, lambda png: _playing(png) or _playing(png, COLLAPSED_PLAY_BUTTON), timeout=600)
+                (shots / "time_panel.png").write_bytes(png)
+                assert _playing(png), f"the time panel is not expanded (no play button above the streams), {shots}"
+                # the stream is followed to its end: the last query's image is drawn once everything arrived
+                png = _until(page, lambda png: _image_shown(png, images)[0] == last, timeout=600)
+                (shots / "loaded.png").write_bytes(png)
+                assert _image_shown(png, images)[0] == last, f"no query drawn: {_image_shown(png, images)} ({shots})"
+                if _playing(png):
+                    page.mouse.click(PLAY_BUTTON[0] * 1280, PLAY_BUTTON[1] * 800)  # pause, as a user would
+                    png = _until(page, lambda png: not _playing(png), timeout=60)
+                assert not _playing(png)
+                # the expanded time panel's time field: type the first query's step
+                page.mouse.dblclick(TIME_FIELD[0] * 1280, TIME_FIELD[1] * 800)
+                page.keyboard.press("Control+A")
+                page.keyboard.type("0")
+                page.keyboard.press("Enter")
+                png = _until(page, lambda png: _image_shown(png, images)[0] == first, timeout=120)
+                (shots / "first.png").write_bytes(png)
+                if os.environ.get("PIXVIZ_KEEP_SCREENSHOT"):
+                    shutil.copy(shots / "first.png", os.environ["PIXVIZ_KEEP_SCREENSHOT"] + ".demo_sized.png")
+            finally:
+                browser.close()
+    shown, corr = _image_shown(png, images)
+    assert shown == first, f"the first query's image is not drawn: best match {shown} ({corr:.2f}), {shots}"
+    plot = _region(_rgb(png), T_ERR_PLOT_BOX)
+    red = int((np.abs(plot - np.array(SLOT_LINE_COLORS["A"])).sum(-1) < 60).sum())
+    assert red >= 30, f"the translation error plot is not drawn ({red} red pixels above its legend), {shots}"
 
 
 # --- the synthetic scene (z up, GT depth) ------------------------------------------------------------------------

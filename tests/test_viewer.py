@@ -17,13 +17,13 @@ import pytest
 import viser  # noqa: E402,F401
 
 from pixviz.rerun_log.serve import free_port  # noqa: E402
-from pixviz.util.browser import BROWSER_ARGS, CHROMIUM, screenshot  # noqa: E402
+from pixviz.util.browser import BROWSER_ARGS, screenshot  # noqa: E402
 from pixviz.util.errors import PixvizError
 from pixviz.viewer.debugger import ViewerApp, is_loopback  # noqa: E402
 from pixviz.viewer.export import safe_export_dir  # noqa: E402
 from pixviz.viewer.oracle import OracleLocalizer, make_wall_scene  # noqa: E402
 
-from .helpers import ROOT, run_cli
+from .helpers import ROOT, require_chromium, run_cli
 
 
 def http_ok(url: str) -> bool:
@@ -83,7 +83,8 @@ def test_strategy_change_moves_the_selected_estimate(app):
     assert after.n_keypoints > 3 * before.n_keypoints
     assert not np.array_equal(after.pose.t, before.pose.t)
     np.testing.assert_allclose(app.scene3d.est["A"].position, after.pose.center, atol=1e-5)
-    assert "dense" in app.status.content or app.last_update_ms > 0
+    assert f"query **{after.name}** (1/{len(app.names)}) updated in" in app.status.content
+    assert np.isfinite(app.last_update_ms) and app.last_update_ms > 0
     # the 2D panel and the per-query figure follow
     assert app.panels["A"] is not None and app.panels["A"].shape[1] == 560
     assert app.fig_query.data[2].y[0] == after.n_keypoints
@@ -183,8 +184,9 @@ def test_diagnosis_names_the_failure(app, wall):
     text = app.diagnosis.content
     assert "median 3D err vs GT" in text and "on sky" in text
     r = app.results["A"]
-    if r.ok and r.t_err > 0.01 * app.extent:
-        assert "inaccurate" in text
+    # the oracle's hard query: PnP (seeded) converges on a few outliers, far off (37% of the extent)
+    assert r.ok and r.t_err > 0.1 * app.extent and r.n_inliers < 15
+    assert f"**A**: inaccurate: only {r.n_inliers} inliers" in text and "predicted 3D coordinates are off" in text
     app.select(wall.test_names[0])
     assert "localized (within" in app.diagnosis.content
 
@@ -245,8 +247,8 @@ def test_sift_only_without_checkpoint_on_the_synthetic_scene(tiny_scene, tmp_pat
         assert app.results["A"].pnp.backend == "pycolmap" and app.results["A"].timings["extract"] > 0
         assert app.opacity.disabled  # no heatmap without a network
         app.set_settings(select="pixselect")  # not offered here; forced anyway: a failed result, no crash
-        assert app.results["A"].status.startswith("failed: invalid setting") or \
-            app.results["A"].status.startswith("failed: strategy")
+        assert app.results["A"].status == ("failed: invalid setting: strategy 'pixselect' needs a checkpoint "
+                                           "(only sift runs without one)")
         assert http_ok(app.url)
     finally:
         app.stop()
@@ -277,15 +279,42 @@ def _small_png(src: bytes, dst: Path, width: int = 1100) -> None:
     im.quantize(colors=128, method=Image.Quantize.MEDIANCUT).save(dst, optimize=True)
 
 
+def _gate_outcome() -> tuple[type | None, str]:
+    """What :func:`require_chromium` does: the outcome it raises (skip, fail) and its message, or None."""
+    try:
+        require_chromium()
+    except BaseException as e:  # noqa: BLE001 - pytest's skip and fail are BaseExceptions
+        return type(e), str(e)
+    return None, ""
+
+
+def test_browser_tests_skip_without_chromium_but_fail_under_ci(monkeypatch, tmp_path):
+    """The shared gate of every browser test: a missing chromium skips outside CI, and fails the run under
+    ``CI=true`` (a CI image without a browser must not pass by skipping)."""
+    from pixviz.util import browser
+
+    monkeypatch.delenv("PIXVIZ_CHROMIUM", raising=False)
+    monkeypatch.setattr(browser, "CHROMIUM", tmp_path / "no-chromium")
+    monkeypatch.delenv("CI", raising=False)
+    kind, msg = _gate_outcome()
+    assert kind is pytest.skip.Exception and f"chromium not found at {tmp_path / 'no-chromium'}" in msg
+    monkeypatch.setenv("CI", "true")
+    kind, msg = _gate_outcome()
+    assert kind is pytest.fail.Exception
+    assert msg.startswith("browser test under CI=true: chromium not found at") and "no-chromium" in msg
+    monkeypatch.setattr(browser, "CHROMIUM", Path("/usr/bin/chromium"))
+    monkeypatch.setenv("PIXVIZ_CHROMIUM", str(tmp_path / "elsewhere"))  # the variable points the tests elsewhere
+    kind, msg = _gate_outcome()
+    assert kind is pytest.fail.Exception and "elsewhere" in msg
+
+
 @pytest.mark.slow
 def test_browser_end_to_end(app, tmp_path):
-    if not CHROMIUM.is_file():
-        pytest.skip(f"chromium not found at {CHROMIUM}")
-    sync_api = pytest.importorskip("playwright.sync_api")
+    sync_api, chromium = require_chromium()
     app.compare.value = True
     assert app.wait_split(60)
     with sync_api.sync_playwright() as p:
-        browser = p.chromium.launch(executable_path=str(CHROMIUM), headless=True, args=BROWSER_ARGS)
+        browser = p.chromium.launch(executable_path=chromium, headless=True, args=BROWSER_ARGS)
         try:
             page = browser.new_page(viewport={"width": 1400, "height": 900})
             page.goto(app.url)
@@ -342,35 +371,48 @@ def _rss_mb() -> float:
 
 
 def test_many_clients_changing_settings(app):
-    """4 simulated clients x 100 settings changes at once (each change runs the callbacks, as a browser's
-    message does); the server answers throughout, memory stays bounded, the end state is the last setting."""
+    """4 simulated clients at once, 100 changes each (each change runs the callbacks, as a browser's message does)
+    and 4 "Next" clicks each, while HTTP is answered. Each client owns one setting; the last changes are issued
+    after every other change (a barrier), by all clients at once, each with a value none of its earlier changes
+    had: the end state must be every client's last change (none lost to the update queue's merging: requests
+    that arrive while an update runs), and every click must have moved the selection (16 steps). Memory stays
+    bounded."""
     import threading
 
+    n, clicks_at = 100, (0, 25, 50, 75)
     rng = np.random.default_rng(0)
-    plans = [[(float(rng.choice([0.2, 0.4, 0.6, 0.99])), int(rng.integers(1, 4)), int(rng.integers(20, 400)))
-              for _ in range(100)] for _ in range(4)]
-    errors, answers = [], []
+    plans = {"threshold": [float(v) for v in rng.choice([0.2, 0.3, 0.4, 0.6, 0.99], n - 1)] + [0.45],
+             "nms": [int(v) for v in rng.integers(0, 4, n - 1)] + [5],
+             "max_kps": [int(v) for v in rng.integers(2, 40, n - 1) * 10] + [123],
+             "reproj_threshold": [float(v) for v in rng.choice([2.0, 3.0, 6.0, 8.0], n - 1)] + [5.5]}
+    assert all(plan[-1] not in plan[:-1] for plan in plans.values())
+    errors, answers, done = [], [], []
     rss0 = _rss_mb()
+    start = app.order.index(app.selected)
+    last_round = threading.Barrier(len(plans), timeout=120)
 
-    def client(plan, k):
+    def client(key, plan):
         try:
-            for j, (th, nms, kps) in enumerate(plan):
-                app.set_settings(threshold=th, nms=nms, max_kps=kps)
-                if j % 25 == 0:
-                    app.step(+1 if k % 2 else -1)
+            for j, value in enumerate(plan):
+                if j == len(plan) - 1:
+                    last_round.wait()  # every client's other changes are issued: now the last ones, all at once
+                app.set_settings(**{key: value})
+                if j in clicks_at:
+                    app.step(+1)
+            done.append(key)
         except Exception as e:  # noqa: BLE001 - any escape is the failure this test looks for
             errors.append(e)
 
-    threads = [threading.Thread(target=client, args=(p, k)) for k, p in enumerate(plans)]
+    threads = [threading.Thread(target=client, args=item) for item in plans.items()]
     for t in threads:
         t.start()
     while any(t.is_alive() for t in threads) and len(answers) < 200:
         answers.append(http_ok(app.url))
     for t in threads:
         t.join()
-    assert not errors and answers and all(answers)
-    app.set_settings(threshold=0.45, nms=2, max_kps=123)  # the last setting wins
+    assert not errors and sorted(done) == sorted(plans) and answers and all(answers)
     r = app.results["A"]
-    assert (r.select.threshold, r.select.nms, r.select.max_kps) == (0.45, 2, 123)
-    assert http_ok(app.url)
+    assert (r.select.threshold, r.select.nms, r.select.max_kps, r.pnp.reproj_threshold) == (0.45, 5, 123, 5.5)
+    assert r.name == app.selected == app.order[(start + len(plans) * len(clicks_at)) % len(app.order)]
+    assert app.errors == [] and http_ok(app.url)
     assert _rss_mb() - rss0 < 300  # bounded: caches are capped

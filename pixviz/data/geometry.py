@@ -156,6 +156,19 @@ def calibration_matrix(camera: pycolmap.Camera) -> np.ndarray:
     return np.asarray(camera.calibration_matrix(), dtype=np.float64)
 
 
+def frustum_segments(camera, pose: Pose, depth: float) -> np.ndarray:
+    """Line segments (8, 2, 3) of a camera's frustum of the given depth, in world coordinates."""
+    K = calibration_matrix(camera)
+    w, h = camera.width, camera.height
+    corners = np.array([[0, 0, 1], [w, 0, 1], [w, h, 1], [0, h, 1]], dtype=np.float64)
+    rays = corners @ np.linalg.inv(K).T
+    rays *= depth / rays[:, 2:3]
+    world = (rays - pose.t) @ pose.R  # R.T @ (x - t)
+    c = pose.center
+    segs = [(c, world[k]) for k in range(4)] + [(world[k], world[(k + 1) % 4]) for k in range(4)]
+    return np.array(segs, dtype=np.float32)
+
+
 def opencv_dist_coeffs(camera: pycolmap.Camera) -> np.ndarray:
     """OpenCV distortion coefficients (k1, k2, p1, p2[, k3, k4, k5, k6]) of a COLMAP camera.
 

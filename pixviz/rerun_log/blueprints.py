@@ -46,8 +46,11 @@ def _metric_views(rrb, *, compare: bool = False):
 
 
 def _panels(rrb, timeline: str):
+    """Side panels collapsed; the time panel expanded on the layout's timeline: its scrubber, time field and
+    streams in view. A served recording is followed to its end (the last query); this is how a user goes back.
+    Collapsed, the panel was a thin bar that users of the demo took for no time control at all."""
     return [rrb.BlueprintPanel(state="collapsed"), rrb.SelectionPanel(state="collapsed"),
-            rrb.TimePanel(timeline=timeline, state="collapsed")]
+            rrb.TimePanel(timeline=timeline, state="expanded")]
 
 
 def inspect_layout(label: str = "run"):

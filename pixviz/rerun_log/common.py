@@ -5,7 +5,7 @@ Entity tree (one recording; every logger writes into it)::
     /                         ViewCoordinates RIGHT_HAND_Z_UP (static)
     /world                    Transform3D turning the scene upright (static), world axes
     /world/points             the SfM cloud (static, subsampled)
-    /world/train/cam_NNNN     train cameras: small grey frustums (static)
+    /world/train/cameras      the train cameras: small grey frustums, one line batch (static; hover: name)
     /world/query/gt           the query's GT camera: green frustum (timeline ``query``)
     /world/query/gt/image     its image (JPEG)
     /world/query/gt/heatmap   the reliability heatmap, colour-mapped, at image size (JPEG)
@@ -34,6 +34,7 @@ APP_ID = "pixviz"
 QUERY_TIMELINE = "query"
 TRAIN_TIMELINE = "iteration"
 SLOTS = ("A", "B")
+TRAIN_CAMERAS = "world/train/cameras"
 
 GREEN = (40, 200, 60)
 RED = (230, 40, 40)

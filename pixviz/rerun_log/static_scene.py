@@ -6,7 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from pixviz.rerun_log.common import GREY, camera_transform, pinhole
+from pixviz.data.geometry import frustum_segments
+from pixviz.rerun_log.common import GREY, TRAIN_CAMERAS
 
 DEFAULT_MAX_POINTS = 50_000
 DEFAULT_MAX_TRAIN_CAMERAS = 300
@@ -100,10 +101,15 @@ def log_scene(rec, scene, *, max_points: int = DEFAULT_MAX_POINTS,
     names = scene.train_names
     if len(names) > max_train_cameras:
         names = [names[i] for i in np.linspace(0, len(names) - 1, max_train_cameras).round().astype(int)]
-    small = 0.015 * extent
-    for k, name in enumerate(names):
-        path = f"world/train/cam_{k:04d}"
-        rec.log(path, camera_transform(scene.pose(name)), static=True)
-        rec.log(path, pinhole(scene.camera(name), color=GREY, plane_distance=small), static=True)
+    if names:
+        # One entity for all train frustums (8 segments each), not one Pinhole entity per camera: every entity
+        # is a chunk of its own, and the web viewer ingests a few chunks per frame and drew the static ones
+        # first. The demo's 300 train cameras made 600 chunks: a software-rendered browser showed the static
+        # scene alone for minutes (100-155 s measured here) before the first query arrived.
+        small = 0.015 * extent
+        segs = np.concatenate([frustum_segments(scene.camera(n), scene.pose(n), small) for n in names])
+        rec.log(TRAIN_CAMERAS, rr.LineStrips3D(segs, colors=[GREY], radii=rr.Radius.ui_points(0.75),
+                                               labels=[n for n in names for _ in range(8)], show_labels=False),
+                static=True)
     return SceneLog(up=up, align_R=align, extent=extent, frustum=0.05 * extent, n_points=n_points,
                     n_train_cameras=len(names))

@@ -193,6 +193,8 @@ def log_history(rec, history: list[dict]) -> int:
         losses = {k: v for k, v in entry.items() if k not in ("iteration", "stage") and isinstance(v, (int, float))}
         tl(int(entry["iteration"]), str(entry.get("stage", "")), losses)
         n += 1
+    # The stream keeps its time: left set, every query logged next would also land at the last iteration.
+    rec.disable_timeline(TRAIN_TIMELINE)
     return n
 
 

@@ -125,9 +125,11 @@ class ViewerApp:
                     self.scene3d.snap_clients(name)
 
     def step(self, delta: int) -> None:
-        """The previous / next query in the current order (wrapping around)."""
-        i = self.order.index(self.selected)
-        self.select(self.order[(i + delta) % len(self.order)])
+        """The previous / next query in the current order (wrapping around). Read and moved under the lock: two
+        clients clicking "Next" at once move two steps, not one."""
+        with self._lock:
+            i = self.order.index(self.selected)
+            self.select(self.order[(i + delta) % len(self.order)])
 
     def _apply_order(self) -> None:
         with self._lock:

@@ -9,7 +9,7 @@ from pixviz.core.pnp import MIN_POINTS
 
 GOOD_T_REL = 0.01   # a query counts as localized within 1 % of the scene extent
 GOOD_R_DEG = 5.0
-FEW_INLIERS = 5
+FEW_INLIERS = 15
 BAD_3D_REL = 0.02   # median keypoint 3D error above 2 % of the extent
 MANY_UNRELIABLE = 0.3
 

@@ -14,7 +14,7 @@ import numpy as np
 import viser
 
 from pixviz.core.localizer import QueryResult
-from pixviz.data.geometry import Pose, calibration_matrix, rotmat_to_quat
+from pixviz.data.geometry import Pose, calibration_matrix, frustum_segments, rotmat_to_quat
 from pixviz.viewer import colors
 
 MAX_POINTS = 300_000  # SfM points sent to the browser
@@ -30,19 +30,6 @@ def frustum_params(camera) -> tuple[float, float]:
 def viser_pose(pose: Pose) -> tuple[np.ndarray, np.ndarray]:
     """``(wxyz, position)`` of the camera-to-world transform (Viser's frustums use the OpenCV camera frame)."""
     return rotmat_to_quat(pose.R.T), pose.center
-
-
-def frustum_segments(camera, pose: Pose, depth: float) -> np.ndarray:
-    """Line segments (8, 2, 3) of a camera's frustum of the given depth, in world coordinates."""
-    K = calibration_matrix(camera)
-    w, h = camera.width, camera.height
-    corners = np.array([[0, 0, 1], [w, 0, 1], [w, h, 1], [0, h, 1]], dtype=np.float64)
-    rays = corners @ np.linalg.inv(K).T
-    rays *= depth / rays[:, 2:3]
-    world = (rays - pose.t) @ pose.R  # R.T @ (x - t)
-    c = pose.center
-    segs = [(c, world[k]) for k in range(4)] + [(world[k], world[(k + 1) % 4]) for k in range(4)]
-    return np.array(segs, dtype=np.float32)
 
 
 def _up_vector(scene, names: list[str]) -> np.ndarray:
