@@ -35,8 +35,10 @@ def test_sift_map_from_database(temple12):
 def test_reading_the_sift_map_leaves_the_database_untouched(temple12, tmp_path):
     db = temple12.root / "database.db"
     before = (db.read_bytes(), db.stat().st_mtime_ns)
+    files = sorted(p.name for p in temple12.root.iterdir())
     load_sift_map(temple12)
     assert (db.read_bytes(), db.stat().st_mtime_ns) == before  # pycolmap.Database.open rewrote it
+    assert sorted(p.name for p in temple12.root.iterdir()) == files  # no -wal/-shm left beside it
     broken = tmp_path / "scene"
     broken.mkdir()
     (broken / "database.db").write_bytes(b"not a database" * 100)

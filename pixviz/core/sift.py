@@ -49,8 +49,9 @@ class SiftMap:
 @contextlib.contextmanager
 def _read_only(db_path: Path):
     """COLMAP's database opened read-only. (``pycolmap.Database.open`` rewrites the file even to read it: a scene's
-    database changed content and time on every ``sift`` run.)"""
-    con = sqlite3.connect(f"{Path(db_path).resolve().as_uri()}?mode=ro", uri=True)
+    database changed content and time on every ``sift`` run.) ``immutable``: the database is in WAL mode, where a
+    plain read-only connection still leaves ``-wal``/``-shm`` files beside it; nothing writes it while we read."""
+    con = sqlite3.connect(f"{Path(db_path).resolve().as_uri()}?mode=ro&immutable=1", uri=True)
     try:
         yield con
     except sqlite3.DatabaseError as e:
