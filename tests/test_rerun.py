@@ -493,9 +493,9 @@ def _until(page, check, timeout: float):
 @pytest.mark.slow
 @pytest.mark.timeout(900)
 @pytest.mark.skipif(not os.environ.get("PIXVIZ_DEMO_BROWSER"),
-                    reason="opt-in (PIXVIZ_DEMO_BROWSER=1): on an idle machine the page had not shown the lit play "
-                           "button it waits for after 400 s (it passed on a loaded one): the wait reads pixels at "
-                           "fixed positions and is not reliable yet; the cause is checked in every run by "
+                    reason="opt-in (PIXVIZ_DEMO_BROWSER=1): flaky, it reads pixels at fixed positions; of 3 runs on "
+                           "the idle 2-core machine one passed (70 s) and two waited past 400 s for the lit play "
+                           "button; the cause is checked in every run by "
                            "test_recording_chunks_few_and_each_on_its_timeline")
 def test_demo_sized_recording_shows_the_first_query_in_chromium(tmp_path):
     """The demo's recording size (100 queries x 2 strategies, a training curve, the inspect layout), served as
