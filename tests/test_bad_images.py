@@ -42,13 +42,18 @@ def test_bad_images_fail_one_by_one(tiny_scene, tmp_path):
     assert all(not r.status.startswith("failed: unreadable") for n, r in results.items() if n not in names)
 
 
-def test_huge_image_is_refused_from_its_header(tmp_path):
+def test_huge_image_is_refused_from_its_header(tmp_path, monkeypatch):
+    import cv2
     import pytest
     from PIL import Image
 
+    from pixviz.data import images
     from pixviz.data.images import MAX_PIXELS, ImageReadError, read_rgb
 
     path = tmp_path / "huge.png"
     Image.new("L", (12_000, MAX_PIXELS // 12_000 + 10)).save(path)  # tiny on disk, > MAX_PIXELS decoded
+    decoded, real_imdecode = [], cv2.imdecode
+    monkeypatch.setattr(images.cv2, "imdecode", lambda *a: decoded.append(a) or real_imdecode(*a))
     with pytest.raises(ImageReadError, match="too large"):
         read_rgb(path)
+    assert decoded == []  # refused from the header: never decoded (the check after decoding would also say so)
