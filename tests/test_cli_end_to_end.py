@@ -129,7 +129,8 @@ def _cleanup(proc: subprocess.Popen) -> None:
 def test_localize_writes_poses_and_results(tiny_scene, tiny_ckpt, tmp_path):
     out = tmp_path / "results"
     proc = run_cli("localize", tiny_scene, tiny_ckpt, "--out", out, "--iterations", "500", check=True)
-    names = load_scene(tiny_scene).test_names
+    scene = load_scene(tiny_scene)
+    names = scene.test_names
     rows = _check_results(out, names)
     n_ok = sum(r["status"] == "ok" for r in rows)
     assert f"localize: {n_ok}/{len(names)} localized -> {out}" in proc.stdout
@@ -141,7 +142,9 @@ def test_localize_writes_poses_and_results(tiny_scene, tiny_ckpt, tmp_path):
             # (not n_inliers >= 4: the opencv backend recounts inliers after its LM refinement, fewer may remain)
             assert r["n_keypoints"] >= 4 and 0 <= r["n_inliers"] <= r["n_keypoints"]
             assert math.isfinite(r["t_err"]) and math.isfinite(r["r_err_deg"])
-            assert r["gt_pose"] is not None
+            gt = scene.pose(r["name"])
+            assert r["gt_pose"]["qvec"] == pytest.approx(gt.qvec.tolist(), abs=1e-9)
+            assert r["gt_pose"]["tvec"] == pytest.approx(gt.t.tolist(), abs=1e-9)
 
 
 # --- pixviz bench --json -----------------------------------------------------------------------------------------
@@ -167,10 +170,8 @@ def test_bench_json_reduced(tiny_scene, tiny_ckpt):
 
 # --- pixviz demo --preset tiny --no-serve ------------------------------------------------------------------------
 def _snapshot(folder: Path) -> dict[str, int]:
-    """Modification times of the scene's files, but ``database.db``: pycolmap's ``Database.open`` (the sift
-    strategy reads its descriptors there) rewrites that file whenever it is opened."""
-    return {str(p.relative_to(folder)): p.stat().st_mtime_ns for p in sorted(folder.rglob("*"))
-            if p.name != "database.db"}
+    """Modification times of the scene's files, ``database.db`` included (the sift strategy reads it read-only)."""
+    return {str(p.relative_to(folder)): p.stat().st_mtime_ns for p in sorted(folder.rglob("*"))}
 
 
 @pytest.mark.slow
@@ -223,10 +224,11 @@ def test_demo_tiny_no_serve(tiny_scene, tiny_ckpt, tmp_path):
     c = read_recording(runs / "run.rrd")
     assert c.blueprints == 1
     assert c.steps("/world/query/gt/image", "EncodedImage:blob") == list(range(len(names)))
+    dense = _rows(runs / "compare" / "dense")
     for i, r in enumerate(rows):
         assert c.at("/world/query/label", "Points3D:labels", i) == [r["name"]]
         assert c.at("/metrics/count/A/keypoints", "Scalars:scalars", i) == [r["n_keypoints"]]
-        assert c.at("/metrics/count/B/keypoints", "Scalars:scalars", i) is not None
+        assert c.at("/metrics/count/B/keypoints", "Scalars:scalars", i) == [dense[i]["n_keypoints"]]
 
 
 # --- python app.py SCENE CKPT --port P ---------------------------------------------------------------------------

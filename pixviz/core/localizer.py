@@ -199,7 +199,6 @@ class Localizer:
         self.scene = scene
         self.model = model
         self.device = device
-        self.cache_size = cache_size
         self._cache: LRUCache[str, Prediction] = LRUCache(cache_size)
         self._gt: dict[str, QueryGT] = {}
         self._sift = None

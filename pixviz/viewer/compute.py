@@ -83,9 +83,12 @@ class Engine:
     def __init__(self, localizer: Localizer, *, cache_size: int = 4096) -> None:
         self.loc = localizer
         self.scene = localizer.scene
-        self.cache_size = cache_size
         self.lock = threading.RLock()
         self._results: LRUCache[tuple, QueryResult] = LRUCache(cache_size)
+
+    @property
+    def cache_size(self) -> int:
+        return self._results.maxsize
 
     @property
     def has_network(self) -> bool:

@@ -38,7 +38,6 @@ class SplitView:
         self.results: dict[str, dict[str, QueryResult]] = {}
         self.summary: dict[str, dict[str, float]] = {}
         self.last_request: dict[str, Settings] | None = None
-        self.generation = 0
         self._stopped = False
         self.runner = SplitRunner(engine, names, on_progress=self._on_progress, on_done=self._on_done)
 
@@ -49,7 +48,7 @@ class SplitView:
         self.last_request = dict(settings)
         self.progress.value = 0.0
         self.status.content = "test split: recomputing..."
-        self.generation = self.runner.request(settings)
+        self.runner.request(settings)
 
     def wait(self, timeout: float | None = 60.0) -> bool:
         """Wait for the pass of the latest request; False on timeout."""
