@@ -13,7 +13,7 @@ PIN := $(if $(CONSTRAINTS),-c $(CONSTRAINTS))
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.pixviz-installed
 
-.PHONY: install upgrade test test-fast lint demo bench clean
+.PHONY: install upgrade test test-fast lint demo bench default-map clean
 
 install: $(STAMP)
 
@@ -63,6 +63,14 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/pixviz bench
+
+# Re-make examples/default_map.npz, the default scene's points and tracks that `make demo` uses instead of matching
+# and triangulating: the scene generated from scratch (`pixviz synth`, about 6 min), its map exported. Commit it.
+default-map: $(STAMP)
+	@rm -rf $(VENV)/.default-scene
+	$(BIN)/pixviz synth $(VENV)/.default-scene
+	$(BIN)/python -m pixviz.data.compact_map $(VENV)/.default-scene examples/default_map.npz
+	@rm -rf $(VENV)/.default-scene
 
 clean:
 	rm -rf $(VENV) build *.egg-info

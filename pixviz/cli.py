@@ -11,6 +11,7 @@ import logging
 import sys
 
 from pixviz import __version__
+from pixviz.util import stopwatch  # noqa: F401  (first: its STARTED is when the command started)
 from pixviz.util.errors import PixvizError
 
 # Sub-command name -> module in pixviz.commands exposing `register(subparsers)`; order is the --help order.

@@ -203,6 +203,11 @@ def test_demo_tiny_no_serve(tiny_scene, tiny_ckpt, tmp_path):
     assert f"demo: scene {scene_link}\n" in out and f"demo: checkpoint {ckpt}\n" in out
     assert f"demo: results {runs / 'results'}\n" in out
     assert f"demo: Rerun recording {runs / 'run.rrd'} " in out
+    # where the time went: the wall time, then each stage (the scene was cached: no render, SIFT or matching)
+    took = re.search(r"^demo: done after [\d.]+ (s|min \d+ s): (.*)$", out, re.M)
+    assert took, out
+    assert [p.split(" ")[0] for p in took.group(2).split(", ")] == ["scene", "checkpoint", "localize", "compare",
+                                                                    "record"]
     assert _snapshot(tiny_scene) == before  # nothing else written into the scene
 
     names = load_scene(tiny_scene).test_names

@@ -301,7 +301,8 @@ def test_demo_scene_cache_is_reused_only_when_made_with_the_current_settings(tin
     cached = defaults.scene_dir("tiny", 0)
     shutil.copytree(tiny_scene, cached, symlinks=True)
     calls = []
-    monkeypatch.setattr(generate, "main", lambda conf, out, overwrite=False: calls.append((conf, out, overwrite)) or out)
+    monkeypatch.setattr(generate, "main", lambda conf, out, overwrite=False, **_kw: calls.append((conf, out, overwrite))
+                        or out)
     assert defaults.ensure_scene("tiny") == cached and calls == []  # the tiny scene's settings: reused
     meta = json.loads((cached / generate.META_FILE).read_text())
     del meta["config"]["test_walks"]  # as an older pixviz wrote it

@@ -23,25 +23,49 @@ def run(args: argparse.Namespace) -> int:
     from pixviz.runs import comparison, defaults, metrics
     from pixviz.runs.localize_split import LocalizeConfig, localize_all, open_localizer, result_rows
     from pixviz.runs.results import write_results
+    from pixviz.util.stopwatch import Stopwatch
 
-    scene_dir = defaults.ensure_scene(args.preset)
-    ckpt = defaults.ensure_checkpoint(scene_dir, args.preset, retrain=args.retrain)
+    clock, scene_clock = Stopwatch(), Stopwatch()
+    with clock.stage("scene"):
+        scene_dir = defaults.ensure_scene(args.preset, clock=scene_clock)
+    with clock.stage("checkpoint"):
+        ckpt = defaults.ensure_checkpoint(scene_dir, args.preset, retrain=args.retrain)
     runs = defaults.home() / "runs" / f"demo-{args.preset}"
     conf = LocalizeConfig(device=args.device)
-    scene = load_scene(scene_dir)
-    loc = open_localizer(scene, ckpt, device=conf.device)  # one localizer: the network runs once per image
-    results = localize_all(loc, scene.test_names, conf.select, conf.pnp)
-    write_results(runs / "results", result_rows(results, scene))
+    with clock.stage("localize"):
+        scene = load_scene(scene_dir)
+        loc = open_localizer(scene, ckpt, device=conf.device)  # one localizer: the network runs once per image
+        results = localize_all(loc, scene.test_names, conf.select, conf.pnp)
+        write_results(runs / "results", result_rows(results, scene))
     print(metrics.format_summary(metrics.main(runs / "results")))
-    print(comparison.format_table(comparison.run_compare(loc, conf, ckpt, out=runs / "compare")))
-    rrd = _record(scene, loc, ckpt, runs / "run.rrd", conf)
+    with clock.stage("compare"):
+        table = comparison.run_compare(loc, conf, ckpt, out=runs / "compare")
+    print(comparison.format_table(table))
+    with clock.stage("record"):
+        rrd = _record(scene, loc, ckpt, runs / "run.rrd", conf)
     print(f"demo: scene {scene_dir}\ndemo: checkpoint {ckpt}\ndemo: results {runs / 'results'}")
     print(f"demo: Rerun recording {rrd} (open it with: .venv/bin/rerun {rrd})")
     if args.no_serve:
+        print(f"demo: done after {_took(clock, scene_clock)}")
         return 0
-    from pixviz.commands.view import serve
+    from pixviz.commands.view import open_app, serve_app
 
-    return serve(scene_dir, ckpt, host=args.host, port=args.port, device=args.device, rrd=rrd)
+    with clock.stage("viewer"):
+        app = open_app(scene_dir, ckpt, host=args.host, port=args.port, device=args.device)
+    print(f"demo: the viewer is up after {_took(clock, scene_clock)}")
+    return serve_app(app, rrd=rrd)
+
+
+def _took(clock, scene_clock) -> str:
+    """``5 min 2 s: scene 3 min 10 s (render 96 s, SIFT 58 s, ...), checkpoint 2.7 s, ...``: the wall time since
+    pixviz was imported, and where it went."""
+    import time
+
+    from pixviz.util.stopwatch import STARTED, format_seconds
+
+    parts = [f"{name} {format_seconds(s)}" + (f" ({scene_clock.format()})" if name == "scene" and scene_clock.seconds
+                                               else "") for name, s in clock.seconds.items()]
+    return f"{format_seconds(time.perf_counter() - STARTED)}: " + ", ".join(parts)
 
 
 def _record(scene, loc, ckpt: Path, out: Path, conf) -> Path:

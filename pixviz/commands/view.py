@@ -80,6 +80,11 @@ def serve(scene_dir: Path, ckpt: Path | None, *, host: str = "127.0.0.1", port: 
     """Start the viewer and block until Ctrl-C."""
     app = open_app(scene_dir, ckpt, host=host, port=port, device=device, rerun=rerun, settings=settings,
                    export_dir=export_dir)
+    return serve_app(app, rrd=rrd)
+
+
+def serve_app(app, *, rrd: Path | None = None) -> int:
+    """Say where an opened viewer is and block until Ctrl-C."""
     print(f"pixviz view: open {app.url} (Ctrl-C to stop)", file=sys.stderr)
     if rrd is not None:
         print(f"pixviz view: the run's Rerun recording: rerun {rrd}", file=sys.stderr)

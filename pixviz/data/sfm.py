@@ -12,17 +12,20 @@ import logging
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
 import numpy as np
 import pycolmap
 
+from pixviz.data import compact_map
+from pixviz.data.compact_map import CompactMap
 from pixviz.data.scene import Scene, build_reconstruction, load_scene, write_scene_model
 from pixviz.util import progress
 from pixviz.util.atomic_io import is_writable_dir
 from pixviz.util.errors import PixvizError
+from pixviz.util.stopwatch import Stopwatch, format_seconds, stage
 
 _logger = logging.getLogger(__name__)
 
@@ -62,6 +65,10 @@ class MapReport:
     mean_track_length: float
     mean_reproj_error: float
     n_filtered: int
+    # Wall seconds of SIFT, matching and triangulation (printed by `map`, summed by `demo`).
+    seconds: dict[str, float] = field(default_factory=dict)
+    # The points came from a shipped compact map (no matching, no triangulation).
+    from_prior: bool = False
 
 
 def _pairs(scene: Scene, names: list[str], conf: MapConfig) -> list[tuple[str, str]]:
@@ -112,8 +119,14 @@ def _threads(conf: MapConfig) -> int:
     return conf.num_threads if conf.num_threads > 0 else (os.cpu_count() or 1)
 
 
-def build_map(scene: Scene, conf: MapConfig, work_dir: Path) -> tuple[pycolmap.Reconstruction, MapReport]:
-    """Extract, match and triangulate the train images of ``scene`` in ``work_dir`` (which keeps the database)."""
+def build_map(scene: Scene, conf: MapConfig, work_dir: Path, *, clock: Stopwatch | None = None,
+              prior: CompactMap | None = None) -> tuple[pycolmap.Reconstruction, MapReport]:
+    """Extract, match and triangulate the train images of ``scene`` in ``work_dir`` (which keeps the database).
+
+    With ``prior`` (a compact map of these images, :mod:`pixviz.data.compact_map`), its points are attached to the
+    keypoints just extracted instead of matching and triangulating; when it does not fit, the images are mapped.
+    """
+    clock = clock if clock is not None else Stopwatch()
     names = scene.train_names
     if len(names) < 2:
         raise PixvizError(f"mapping needs at least 2 train images, the scene has {len(names)}", path=scene.root)
@@ -124,7 +137,33 @@ def build_map(scene: Scene, conf: MapConfig, work_dir: Path) -> tuple[pycolmap.R
     rec = _train_reconstruction(scene)
     db_path = work_dir / DATABASE_NAME
     _write_database(db_path, rec)
+    with stage(clock, "SIFT"):
+        _extract(scene, conf, db_path)
+    tri = _from_prior(scene, rec, db_path, prior, clock) if prior is not None else None
+    n_filtered = 0
+    if tri is None:
+        with stage(clock, "matching"):
+            _match(scene, conf, db_path, work_dir)
+        with stage(clock, "triangulation"):
+            tri = _triangulate(scene, conf, rec, db_path, work_dir)
+            n_before = tri.num_points3D()
+            _filter_observations(tri, conf)
+            n_filtered = n_before - tri.num_points3D()
+    report = MapReport(
+        model_dir=Path(),
+        n_images=tri.num_reg_images(),
+        n_points3D=tri.num_points3D(),
+        mean_track_length=float(tri.compute_mean_track_length()) if tri.num_points3D() else 0.0,
+        mean_reproj_error=float(tri.compute_mean_reprojection_error()) if tri.num_points3D() else 0.0,
+        n_filtered=n_filtered,
+        from_prior=n_filtered == 0 and prior is not None and "matching" not in clock.seconds,
+        seconds={k: v for k, v in clock.seconds.items() if k in ("SIFT", "matching", "triangulation", "shipped map")},
+    )
+    return tri, report
 
+
+def _extract(scene: Scene, conf: MapConfig, db_path: Path) -> None:
+    names = scene.train_names
     ext = pycolmap.FeatureExtractionOptions()
     ext.num_threads = _threads(conf)
     ext.max_image_size = conf.max_image_size
@@ -136,13 +175,15 @@ def build_map(scene: Scene, conf: MapConfig, work_dir: Path) -> tuple[pycolmap.R
                                       extraction_options=ext, device=pycolmap.Device.cpu)
             pbar.update(len(names[i : i + chunk]))
 
-    pairs = _pairs(scene, names, conf)
+
+def _match(scene: Scene, conf: MapConfig, db_path: Path, work_dir: Path) -> None:
+    pairs = _pairs(scene, scene.train_names, conf)
     mo = pycolmap.FeatureMatchingOptions()
     mo.num_threads = _threads(conf)
     verify = pycolmap.TwoViewGeometryOptions()
     verify.ransac.random_seed = conf.seed
     pairs_file = work_dir / "pairs.txt"
-    chunk = 200
+    chunk = 200  # one call per chunk only for the progress bar: one call for all pairs took as long (81 vs 85 s)
     with progress.bar(total=len(pairs), desc=f"map: match ({conf.matcher})", unit="pair") as pbar:
         for i in range(0, len(pairs), chunk):
             pairs_file.write_text("".join(f"{a} {b}\n" for a, b in pairs[i : i + chunk]))
@@ -152,6 +193,9 @@ def build_map(scene: Scene, conf: MapConfig, work_dir: Path) -> tuple[pycolmap.R
                                        device=pycolmap.Device.cpu)
             pbar.update(len(pairs[i : i + chunk]))
 
+
+def _triangulate(scene: Scene, conf: MapConfig, rec: pycolmap.Reconstruction, db_path: Path,
+                 work_dir: Path) -> pycolmap.Reconstruction:
     opts = pycolmap.IncrementalPipelineOptions()
     opts.triangulation.min_angle = conf.min_tri_angle
     opts.num_threads = _threads(conf)
@@ -161,18 +205,27 @@ def build_map(scene: Scene, conf: MapConfig, work_dir: Path) -> tuple[pycolmap.R
     with progress.bar(total=1, desc="map: triangulate", unit="step") as pbar:
         tri = pycolmap.triangulate_points(rec, db_path, scene.image_dir, tri_dir, options=opts)
         pbar.update(1)
+    return tri
 
-    n_before = tri.num_points3D()
-    _filter_observations(tri, conf)
-    report = MapReport(
-        model_dir=Path(),
-        n_images=tri.num_reg_images(),
-        n_points3D=tri.num_points3D(),
-        mean_track_length=float(tri.compute_mean_track_length()) if tri.num_points3D() else 0.0,
-        mean_reproj_error=float(tri.compute_mean_reprojection_error()) if tri.num_points3D() else 0.0,
-        n_filtered=n_before - tri.num_points3D(),
-    )
-    return tri, report
+
+def _from_prior(scene: Scene, rec: pycolmap.Reconstruction, db_path: Path, prior: CompactMap,
+                clock: Stopwatch) -> pycolmap.Reconstruction | None:
+    """The posed train images with ``prior``'s points attached to the extracted keypoints; None if it does not fit."""
+    if prior.scene_fingerprint != scene.fingerprint():
+        print("map: the shipped map is of other images (scene fingerprint differs); matching instead")
+        return None
+    with stage(clock, "shipped map"):
+        kps = compact_map.database_keypoints(db_path)
+        cams = {cid: pycolmap.Camera(model=c.model.name, width=c.width, height=c.height, params=np.asarray(c.params))
+                for cid, c in rec.cameras.items()}
+        images = [(i, img.name, img.camera_id, scene.pose(img.name)) for i, img in rec.images.items()]
+        with_kps = build_reconstruction(cams, images, keypoints=kps)
+        fit = compact_map.attach(prior, with_kps)
+    if not fit.ok:
+        print(f"map: the shipped map does not fit these images ({100 * fit.found:.1f}% of its observations found "
+              f"at their keypoints, {100 * compact_map.MIN_FOUND:.0f}% needed); matching instead")
+        return None
+    return with_kps
 
 
 def _filter_observations(rec: pycolmap.Reconstruction, conf: MapConfig) -> None:
@@ -233,7 +286,8 @@ def _prepare_out(scene: Scene, out: Path) -> None:
         write_split(out / "test.txt", scene.test_names)
 
 
-def main(conf: MapConfig, scene_dir: Path, *, out_dir: Path | None = None) -> Path:
+def main(conf: MapConfig, scene_dir: Path, *, out_dir: Path | None = None, clock: Stopwatch | None = None,
+         prior: CompactMap | None = None) -> Path:
     """Map ``scene_dir`` and write the model to ``OUT/sparse/0`` (``OUT`` defaults to the scene folder).
 
     The database (SIFT keypoints, descriptors, matches) is kept as ``OUT/database.db``.
@@ -252,7 +306,7 @@ def main(conf: MapConfig, scene_dir: Path, *, out_dir: Path | None = None) -> Pa
         elif out.exists() and any(out.iterdir()) and not (out / "sparse").exists():
             raise PixvizError("output folder exists and is not a scene folder; choose an empty one", path=out)
     with tempfile.TemporaryDirectory(prefix="pixviz-map-") as tmp:
-        tri, report = build_map(scene, conf, Path(tmp))
+        tri, report = build_map(scene, conf, Path(tmp), clock=clock, prior=prior)
         full = _with_test_images(scene, tri)
         if out_dir is not None:
             _prepare_out(scene, out)
@@ -264,7 +318,8 @@ def main(conf: MapConfig, scene_dir: Path, *, out_dir: Path | None = None) -> Pa
     _logger.info("mapped %s", model_dir)
     print(
         f"map: {report.n_images} train images, {report.n_points3D} points "
-        f"(filtered {report.n_filtered}), mean track length {report.mean_track_length:.2f}, "
-        f"mean reprojection error {report.mean_reproj_error:.3f} px -> {model_dir}"
+        f"({'from the shipped map' if report.from_prior else f'filtered {report.n_filtered}'}), mean track length {report.mean_track_length:.2f}, "
+        f"mean reprojection error {report.mean_reproj_error:.3f} px -> {model_dir} "
+        f"({', '.join(f'{k} {format_seconds(v)}' for k, v in report.seconds.items())})"
     )
     return model_dir

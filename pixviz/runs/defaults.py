@@ -2,7 +2,8 @@
 
 Everything lives under ``$PIXVIZ_HOME`` (default ``~/.cache/pixviz``): ``scenes/``, ``checkpoints/``, ``runs/``.
 A checkpoint shipped in ``examples/`` for the default scene is used when its scene fingerprint matches;
-otherwise the ``cpu`` config is trained once, with progress, and cached.
+otherwise the ``cpu`` config is trained once, with progress, and cached. The default scene's map (points and tracks)
+is shipped there too: generating the scene then renders and runs SIFT but skips matching and triangulation.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from pathlib import Path
 from typing import Literal
 
 from pixviz.util.errors import PixvizError
+from pixviz.util.stopwatch import Stopwatch
 
 _logger = logging.getLogger(__name__)
 
@@ -20,6 +22,9 @@ Preset = Literal["tiny", "default"]
 REPO = Path(__file__).resolve().parents[2]
 SHIPPED = {"default": REPO / "examples" / "pixselect_default_cpu.pt", "tiny": REPO / "examples" / "pixselect_tiny.pt"}
 TRAIN_CONFIG = {"default": "cpu", "tiny": "tiny"}
+# The default scene's (seed 0) points and tracks, so that a fresh machine renders and runs SIFT but does not match or
+# triangulate (pixviz.data.compact_map; made by `make default-map`, checked by tests/test_compact_map.py).
+SHIPPED_MAP = {"default": REPO / "examples" / "default_map.npz"}
 
 
 def home() -> Path:
@@ -30,8 +35,11 @@ def scene_dir(preset: Preset = "default", seed: int = 0) -> Path:
     return home() / "scenes" / f"synth-{preset}-seed{seed}"
 
 
-def ensure_scene(preset: Preset = "default", seed: int = 0) -> Path:
-    """The synthetic scene of ``preset``, generated (rendered and mapped) if it is not there yet."""
+def ensure_scene(preset: Preset = "default", seed: int = 0, *, clock: Stopwatch | None = None) -> Path:
+    """The synthetic scene of ``preset``, generated (rendered and mapped) if it is not there yet.
+
+    ``clock`` collects the generation's stages (render, SIFT, matching, triangulation).
+    """
     import dataclasses
     import json
 
@@ -53,7 +61,21 @@ def ensure_scene(preset: Preset = "default", seed: int = 0) -> Path:
     else:
         print(f"demo: generating the {preset} synthetic scene in {path} (once)")
     path.parent.mkdir(parents=True, exist_ok=True)
-    return generate.main(conf, path, overwrite=path.exists())
+    return generate.main(conf, path, overwrite=path.exists(), clock=clock, prior=shipped_map(preset, seed))
+
+
+def shipped_map(preset: Preset, seed: int):
+    """The shipped compact map of ``preset``'s scene, or None (another seed, none shipped, unreadable)."""
+    from pixviz.data import compact_map
+
+    path = SHIPPED_MAP.get(preset)
+    if seed != 0 or path is None or not path.is_file():
+        return None
+    try:
+        return compact_map.load(path)
+    except PixvizError as e:
+        print(f"demo: not using the shipped map: {e}")
+        return None
 
 
 def _matches(ckpt: Path, scene) -> bool:

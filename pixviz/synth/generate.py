@@ -33,6 +33,7 @@ from pixviz.synth.config import PRESETS, SynthConfig, preset  # noqa: F401  (re-
 from pixviz.util import progress
 from pixviz.util.atomic_io import atomic_write_text, is_writable_dir
 from pixviz.util.errors import PixvizError
+from pixviz.util.stopwatch import Stopwatch, stage
 
 _logger = logging.getLogger(__name__)
 
@@ -55,42 +56,74 @@ def _write_png(path: Path, img: np.ndarray) -> None:
     path.write_bytes(buf.tobytes())
 
 
-def render_scene(conf: SynthConfig, root: Path) -> dict:
+def posed_items(conf: SynthConfig):
+    """The images of ``conf`` as ``(name, world-to-camera pose, split)`` in render order, and their camera."""
+    from pixviz.synth.cameras import make_camera, sequences
+
+    items = [(name, pose, seq.split) for seq in sequences(conf) for name, pose in zip(seq.image_names(), seq.poses)]
+    return items, make_camera(conf)
+
+
+def write_posed_model(conf: SynthConfig, root: Path) -> None:
+    """The scene folder's model (GT poses, intrinsics, no points) and split files, as :func:`render_scene` writes."""
+    from pixviz.data.formats.splits import write_split
+    from pixviz.data.scene import build_reconstruction, write_scene_model
+
+    items, camera = posed_items(conf)
+    images = [(i, name, 1, pose) for i, (name, pose, _s) in enumerate(items, start=1)]
+    write_scene_model(root, build_reconstruction({1: camera}, images))
+    write_split(root / "train.txt", [n for n, _p, s in items if s == "train"])
+    write_split(root / "test.txt", [n for n, _p, s in items if s == "test"])
+
+
+class FrameRenderer:
+    """Renders image ``index`` of ``conf`` exactly as ``pixviz synth`` does (same world, noise and occluders)."""
+
+    def __init__(self, conf: SynthConfig) -> None:
+        from pixviz.synth.render import Renderer
+        from pixviz.synth.world import World
+
+        self.conf = conf
+        self.items, camera = posed_items(conf)
+        self.world = World(conf)
+        self.renderer = Renderer(self.world, camera, conf.supersample)
+
+    def render(self, index: int):
+        """The frame (``rgb``, ``depth``, ``semantics``) and its settings of image ``index`` (0-based)."""
+        pose = self.items[index][1]
+        params = self.world.frame_params(index)
+        frame = self.renderer.render(pose, self.world.frame_geometry(index, pose), params,
+                                     np.random.default_rng([self.conf.seed, 4, index]))
+        return frame, params
+
+    def write(self, index: int, root: Path):
+        """Render image ``index`` and write its RGB, depth and classes under ``root``; returns its settings."""
+        name = self.items[index][0]
+        frame, params = self.render(index)
+        _write_png(root / "images" / name, frame.rgb)
+        depth_path = (root / "depth" / name).with_suffix(".npy")
+        depth_path.parent.mkdir(parents=True, exist_ok=True)
+        np.save(depth_path, frame.depth, allow_pickle=False)
+        _write_png((root / "semantics" / name).with_suffix(".png"), frame.semantics)
+        return params
+
+
+def render_scene(conf: SynthConfig, root: Path, *, clock: Stopwatch | None = None) -> dict:
     """Render every image of ``conf`` into the (empty) folder ``root`` and write the posed model and split.
 
     Returns:
         The metadata written to ``synth.json``.
     """
-    from pixviz.data.formats.splits import write_split
-    from pixviz.data.scene import build_reconstruction, write_scene_model
-    from pixviz.synth.cameras import make_camera, sequences
-    from pixviz.synth.render import Renderer
-    from pixviz.synth.world import World
-
     root = Path(root)
-    world = World(conf)
-    camera = make_camera(conf)
-    seqs = sequences(conf)
-    renderer = Renderer(world, camera, conf.supersample)
-    items = [(name, pose, seq.split) for seq in seqs for name, pose in zip(seq.image_names(), seq.poses)]
+    frames = FrameRenderer(conf)
     per_image = {}
-    with progress.bar(total=len(items), desc="synth: render", unit="img") as pbar:
-        for index, (name, pose, _split) in enumerate(items):
-            params = world.frame_params(index)
-            frame = renderer.render(pose, world.frame_geometry(index, pose), params,
-                                    np.random.default_rng([conf.seed, 4, index]))
-            _write_png(root / "images" / name, frame.rgb)
-            depth_path = (root / "depth" / name).with_suffix(".npy")
-            depth_path.parent.mkdir(parents=True, exist_ok=True)
-            np.save(depth_path, frame.depth, allow_pickle=False)
-            _write_png((root / "semantics" / name).with_suffix(".png"), frame.semantics)
+    with stage(clock, "render"), progress.bar(total=len(frames.items), desc="synth: render", unit="img") as pbar:
+        for index, (name, _pose, _split) in enumerate(frames.items):
+            params = frames.write(index, root)
             per_image[name] = {"gain": round(params.gain, 6), "people": params.n_people, "cars": params.n_cars}
             pbar.update(1)
 
-    images = [(i, name, 1, pose) for i, (name, pose, _s) in enumerate(items, start=1)]
-    write_scene_model(root, build_reconstruction({1: camera}, images))
-    write_split(root / "train.txt", [n for n, _p, s in items if s == "train"])
-    write_split(root / "test.txt", [n for n, _p, s in items if s == "test"])
+    write_posed_model(conf, root)
     atomic_write_text(root / "semantics" / "legend.json", json.dumps(legend(), indent=2) + "\n")
     meta = {
         "generator": "pixviz synth",
@@ -166,8 +199,12 @@ def _swap_in(tmp: Path, out: Path) -> None:
     shutil.rmtree(old, ignore_errors=True)
 
 
-def main(conf: SynthConfig, out: Path, *, overwrite: bool = False) -> Path:
+def main(conf: SynthConfig, out: Path, *, overwrite: bool = False, clock: Stopwatch | None = None,
+         prior=None) -> Path:
     """Generate the synthetic scene of ``conf`` into ``out`` (rendered, then mapped unless ``conf.map`` is off).
+
+    ``clock`` collects the seconds of each stage (render, SIFT, matching, triangulation); ``prior``, a
+    :class:`~pixviz.data.compact_map.CompactMap` of these images, replaces matching and triangulation when it fits.
 
     Raises:
         PixvizError: ``out`` exists and is not empty (without ``overwrite``), is not a folder, or is not writable.
@@ -180,13 +217,13 @@ def main(conf: SynthConfig, out: Path, *, overwrite: bool = False) -> Path:
     _check_out(out, overwrite)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.synth-", dir=out.parent))
     try:
-        render_scene(conf, tmp)
+        render_scene(conf, tmp, clock=clock)
         if conf.map:
             from pixviz.data import sfm
 
             mconf = sfm.MapConfig(matcher=conf.matcher, num_neighbors=conf.num_neighbors,
                                       max_num_features=conf.max_num_features)
-            sfm.main(mconf, tmp)
+            sfm.main(mconf, tmp, clock=clock, prior=prior)
         _swap_in(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

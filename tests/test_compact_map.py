@@ -1,0 +1,133 @@
+"""The compact map (points + tracks) that lets the demo skip matching and triangulation, and the shipped one."""
+
+from __future__ import annotations
+
+import numpy as np
+import pycolmap
+import pytest
+
+from pixviz.data import compact_map, sfm
+from pixviz.data.scene import build_reconstruction, load_scene
+from pixviz.util.errors import PixvizError
+from pixviz.util.stopwatch import Stopwatch
+
+
+def _posed_with_database_keypoints(scene, keypoints=None):
+    """The scene's train images, posed, with the keypoints of its database (or the given ones) as points2D."""
+    rec0 = sfm._train_reconstruction(scene)
+    cams = {cid: pycolmap.Camera(model=c.model.name, width=c.width, height=c.height, params=np.asarray(c.params))
+            for cid, c in rec0.cameras.items()}
+    images = [(i, img.name, img.camera_id, scene.pose(img.name)) for i, img in rec0.images.items()]
+    if keypoints is None:
+        keypoints = compact_map.database_keypoints(scene.root / sfm.DATABASE_NAME)
+    return build_reconstruction(cams, images, keypoints=keypoints)
+
+
+def _points(rec):
+    ids = sorted(rec.points3D)
+    return (np.array([rec.points3D[i].xyz for i in ids]), np.array([rec.points3D[i].color for i in ids]),
+            [sorted((e.image_id, e.point2D_idx) for e in rec.points3D[i].track.elements) for i in ids],
+            np.array([rec.points3D[i].error for i in ids]))
+
+
+def test_a_saved_map_attaches_to_the_same_points_tracks_and_colours(tiny_scene, tmp_path):
+    scene = load_scene(tiny_scene)
+    path = compact_map.export_scene(tiny_scene, tmp_path / "map.npz")
+    cmap = compact_map.load(path)
+    assert cmap.scene_fingerprint == scene.fingerprint() and cmap.n_points == scene.num_points3D > 100
+    rec = _posed_with_database_keypoints(scene)
+    fit = compact_map.attach(cmap, rec)
+    assert fit.ok and fit.found == 1.0 and fit.n_points == scene.num_points3D
+    xyz, rgb, tracks, err = _points(rec)
+    xyz0, rgb0, tracks0, err0 = _points(scene.reconstruction)
+    assert np.array_equal(xyz, xyz0) and np.array_equal(rgb, rgb0) and tracks == tracks0
+    np.testing.assert_allclose(err, err0, atol=1e-9)
+
+
+def test_keypoints_that_moved_are_not_attached(tiny_scene):
+    scene = load_scene(tiny_scene)
+    cmap = compact_map.from_reconstruction(scene.reconstruction, scene.fingerprint())
+    kps = compact_map.database_keypoints(scene.root / sfm.DATABASE_NAME)
+    # A hair (0.01 px, a CPU's rounding): still the same keypoints.
+    nudged = {i: k + 0.01 for i, k in kps.items()}
+    assert compact_map.find_keypoints(cmap, nudged).all()
+    # 0.1 px in half the images: those observations are lost, the map no longer fits, nothing is added.
+    half = sorted(kps)[::2]
+    moved = {i: k + (0.1 if i in half else 0.0) for i, k in kps.items()}
+    found = compact_map.find_keypoints(cmap, moved)
+    assert not found[np.isin(cmap.track_image_T, half)].any() and found[~np.isin(cmap.track_image_T, half)].all()
+    rec = _posed_with_database_keypoints(scene, moved)
+    fit = compact_map.attach(cmap, rec)
+    assert not fit.ok and rec.num_points3D() == 0
+    # Fewer keypoints than an observation's index (another extractor): not found either.
+    assert not compact_map.find_keypoints(cmap, {i: k[:1] for i, k in kps.items()}).all()
+
+
+def test_mapping_with_the_prior_skips_matching_and_makes_the_same_map(tiny_scene, tmp_path):
+    from pixviz.core.sift import load_sift_map
+
+    scene = load_scene(tiny_scene)
+    prior = compact_map.from_reconstruction(scene.reconstruction, scene.fingerprint())
+    clock = Stopwatch()
+    out = tmp_path / "remapped"
+    sfm.main(sfm.MapConfig(matcher="exhaustive"), tiny_scene, out_dir=out, clock=clock, prior=prior)
+    assert "matching" not in clock.seconds and "triangulation" not in clock.seconds and "SIFT" in clock.seconds
+    again = load_scene(out)
+    xyz, rgb, tracks, _ = _points(again.reconstruction)
+    xyz0, rgb0, tracks0, _ = _points(scene.reconstruction)
+    assert np.array_equal(xyz, xyz0) and np.array_equal(rgb, rgb0) and tracks == tracks0
+    assert sorted(again.test_names) == sorted(scene.test_names)  # the test images are in the model, posed
+    # The sift strategy reads the same descriptors for the same points (ids are renumbered 1..P in id order).
+    a, b = load_sift_map(again), load_sift_map(scene)
+    assert np.array_equal(a.xyz_M3, b.xyz_M3) and np.array_equal(a.descriptors_MD, b.descriptors_MD)
+
+
+def test_a_prior_of_other_images_is_not_used(tiny_scene, tmp_path, capsys):
+    scene = load_scene(tiny_scene)
+    prior = compact_map.from_reconstruction(scene.reconstruction, "0123456789abcdef")
+    clock = Stopwatch()
+    sfm.main(sfm.MapConfig(matcher="exhaustive"), tiny_scene, out_dir=tmp_path / "m", clock=clock, prior=prior)
+    assert "matching" in clock.seconds and load_scene(tmp_path / "m").num_points3D > 100
+    assert "scene fingerprint differs" in capsys.readouterr().out
+
+
+def test_an_unreadable_map_names_its_file(tmp_path):
+    bad = tmp_path / "map.npz"
+    bad.write_bytes(b"PK\x03\x04 not a zip")
+    with pytest.raises(PixvizError, match="unreadable compact map") as e:
+        compact_map.load(bad)
+    assert str(bad) in str(e.value)
+
+
+def test_the_shipped_default_map_fits_the_images_synth_renders(tmp_path):
+    """examples/default_map.npz against `pixviz synth`'s default scene: the same posed images (fingerprint), and
+    three train images rendered here, one per walk, have SIFT keypoints where the shipped tracks say."""
+    from pixviz.runs import defaults
+    from pixviz.synth import generate
+    from pixviz.synth.config import preset
+
+    conf = preset("default", seed=0)
+    generate.write_posed_model(conf, tmp_path)
+    scene = load_scene(tmp_path)
+    cmap = defaults.shipped_map("default", 0)
+    assert cmap is not None and cmap.scene_fingerprint == scene.fingerprint()
+    assert defaults.shipped_map("default", 1) is None
+
+    frames = generate.FrameRenderer(conf)
+    train = [i for i, (_n, _p, split) in enumerate(frames.items) if split == "train"]
+    picked = [train[0], train[len(train) // 2 + 7], train[-1]]
+    for index in picked:
+        frames.write(index, tmp_path)
+    names = [frames.items[i][0] for i in picked]
+    db = tmp_path / sfm.DATABASE_NAME
+    sfm._write_database(db, sfm._train_reconstruction(scene))
+    mconf = sfm.MapConfig(max_num_features=conf.max_num_features)
+    ext = pycolmap.FeatureExtractionOptions()
+    ext.max_image_size, ext.sift.max_num_features = mconf.max_image_size, mconf.max_num_features
+    pycolmap.extract_features(db, tmp_path / "images", image_names=names, extraction_options=ext,
+                              device=pycolmap.Device.cpu)
+    ids = [scene.image(n).image_id for n in names]
+    found = compact_map.find_keypoints(cmap, compact_map.database_keypoints(db))
+    mine = np.isin(cmap.track_image_T, ids)
+    assert mine.sum() > 400  # hundreds of observations per image (763 in these three)
+    assert found[mine].mean() >= compact_map.MIN_FOUND
