@@ -157,7 +157,7 @@ def test_recording_has_expected_entities_and_counts(recorded):
                 assert c.at(f"/world/query/gt/{slot}/status", "Boxes2D:sizes", i) is None
             else:  # a failure: the estimate is cleared, a red box and the reason over the image, a marker
                 assert r.status == "failed: too few keypoints"
-                assert c.at(est, "Clear:is_recursive", i) == [True]
+                assert c.at(est, "Clear:is_recursive", i) == [False]  # flat: the estimate is one entity
                 assert c.at(est, "Pinhole:image_from_camera", i) is None
                 label = c.at(f"/world/query/gt/{slot}/status", "Boxes2D:labels", i)[0]
                 assert "FAILED" in label

@@ -17,7 +17,7 @@ import pycolmap
 
 from pixviz.core.pnp import MIN_POINTS, PnPConfig, solve
 from pixviz.core.prediction import Prediction
-from pixviz.core.selection import HEATMAP_STRATEGIES, SelectConfig, select
+from pixviz.core.selection import GUIDED_STRATEGIES, HEATMAP_STRATEGIES, SelectConfig, select
 from pixviz.data.geometry import Pose, pose_error, unproject
 from pixviz.data.images import ImageReadError
 from pixviz.data.sfm import DATABASE_NAME
@@ -59,6 +59,9 @@ class QueryResult:
     select: SelectConfig
     pnp: PnPConfig
     diagnostics: dict[str, Any] = field(default_factory=dict)
+    # guided: every SIFT keypoint of the query (``uv_F2``) and which the heatmap kept (``kept_F``), for the viewer
+    # (not written to results.jsonl; the counts are in ``diagnostics["guided"]``).
+    features: dict[str, np.ndarray] | None = None
 
     @property
     def ok(self) -> bool:
@@ -185,6 +188,9 @@ def localize_prediction(pred: Prediction, camera: pycolmap.Camera, sel: SelectCo
     )
 
 
+_DEFAULT_SELECT = SelectConfig()
+
+
 class Localizer:
     """Localizes the images of a scene with a trained network, keeping each image's network outputs.
 
@@ -202,7 +208,9 @@ class Localizer:
         self._cache: LRUCache[str, Prediction] = LRUCache(cache_size)
         self._gt: dict[str, QueryGT] = {}
         self._sift = None
-        self._sift_cache: LRUCache[str, dict] = LRUCache(cache_size)
+        self._sift_cache: LRUCache[tuple, dict] = LRUCache(cache_size)
+        self._features: LRUCache[tuple, tuple] = LRUCache(cache_size)
+        self._candidates = None
 
     @property
     def has_network(self) -> bool:
@@ -214,6 +222,8 @@ class Localizer:
         out = list(HEATMAP_STRATEGIES) if self.has_network else []
         if (self.scene.root / DATABASE_NAME).is_file():
             out.append("sift")
+            if self.has_network:
+                out.extend(GUIDED_STRATEGIES)
         return out
 
     def prediction(self, name: str) -> Prediction:
@@ -240,6 +250,8 @@ class Localizer:
         try:
             if sel.strategy == "sift":
                 return self._localize_sift(name, sel, pnp)
+            if sel.strategy in GUIDED_STRATEGIES:
+                return self._localize_guided(name, sel, pnp)
             pred = self.prediction(name)
             return localize_prediction(pred, self.scene.camera(name), sel, pnp, name=name, gt=self.ground_truth(name))
         except ImageReadError as e:
@@ -262,18 +274,66 @@ class Localizer:
             self._sift = SiftMatcher(load_sift_map(self.scene))
         return self._sift
 
-    def sift_matches(self, name: str) -> dict:
-        """The query's SIFT 2D-3D matches (computed once per image, like the network outputs)."""
-        def match() -> dict:
+    def sift_features(self, name: str, sel: SelectConfig = _DEFAULT_SELECT) -> tuple[np.ndarray, np.ndarray, float]:
+        """The query's SIFT keypoints (F, 2), descriptors (F, 128) and the extraction's ms (computed once per
+        image and extraction setting)."""
+        def extract() -> tuple:
             gt = self.ground_truth(name)
-            return self.sift.match(gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name))
+            t0 = time.perf_counter()
+            uv, desc = self.sift.features(gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name),
+                                          max_size=sel.sift_max_size, first_octave=sel.sift_first_octave)
+            return uv, desc, (time.perf_counter() - t0) * 1e3
 
-        return self._sift_cache.get_or_compute(name, match)
+        return self._features.get_or_compute((name, sel.sift_max_size, sel.sift_first_octave), extract)
+
+    def sift_matches(self, name: str, sel: SelectConfig = _DEFAULT_SELECT) -> dict:
+        """The query's SIFT 2D-3D matches (computed once per image and extraction setting)."""
+        def match() -> dict:
+            uv, desc, extract_ms = self.sift_features(name, sel)
+            return self.sift.match_features(uv, desc, extract_ms=extract_ms)
+
+        return self._sift_cache.get_or_compute((name, sel.sift_max_size, sel.sift_first_octave), match)
+
+    @property
+    def candidates(self):
+        """The map's points in a KD-tree for the ``guided`` strategies (built once)."""
+        if self._candidates is None:
+            from pixviz.core.guided import CandidateIndex
+
+            self._candidates = CandidateIndex(self.sift.map)
+        return self._candidates
+
+    def guided_matches(self, name: str, sel: SelectConfig):
+        """:func:`pixviz.core.guided.match_guided` on the query (its network outputs and SIFT features cached)."""
+        from pixviz.core.guided import GUIDED, match_guided
+
+        heatmap, prior = GUIDED[sel.strategy]
+        uv, desc, _ms = self.sift_features(name, sel)
+        return match_guided(self.prediction(name), uv, desc, self.candidates, self.sift, sel, heatmap=heatmap,
+                            prior=prior)
+
+    def _localize_guided(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
+        m = self.guided_matches(name, sel)
+        uv_F2, _desc, extract_ms = self.sift_features(name, sel)
+        kept_F = np.zeros(len(uv_F2), bool)
+        kept_F[m.kept_K] = True
+        r = self._from_matches(name, sel, pnp, m.uv_N2, m.xyz_N3, m.scores_N, m.feature_idx_N,
+                               {"extract": extract_ms, **m.timings}, network_ms=self.prediction(name).network_ms)
+        r.diagnostics["guided"] = {"sift_keypoints": len(uv_F2), "kept": len(m.kept_K),
+                                   "with_candidates": m.n_with_candidates, "matches": len(m.uv_N2)}
+        r.features = {"uv_F2": uv_F2, "kept_F": kept_F}
+        return r
 
     def _localize_sift(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
+        m = self.sift_matches(name, sel)
+        return self._from_matches(name, sel, pnp, m["uv_N2"], m["xyz_N3"], m["scores_N"], m["feature_idx_N"],
+                                  {"extract": m["extract_ms"], "match": m["match_ms"]})
+
+    def _from_matches(self, name: str, sel: SelectConfig, pnp: PnPConfig, uv: np.ndarray, xyz: np.ndarray,
+                      scores: np.ndarray, feature_idx: np.ndarray, stages: dict[str, float], *,
+                      network_ms: float = 0.0) -> QueryResult:
+        """PnP on 2D-3D matches (``sift``, ``guided``); ``stages``: the feature stages' ms (``select`` = their sum)."""
         gt = self.ground_truth(name)
-        m = self.sift_matches(name)
-        uv, xyz = m["uv_N2"], m["xyz_N3"]
         camera = self.scene.camera(name)
         if len(uv) < MIN_POINTS:
             res_status, pose, mask, t_pnp = "failed: too few matches", None, np.zeros(len(uv), bool), 0.0
@@ -281,11 +341,11 @@ class Localizer:
             r = solve(uv, xyz, camera, pnp)
             res_status, pose, mask, t_pnp = r.status, r.pose, r.inlier_mask, r.ms
         t_err, r_err = pose_error(pose, gt.pose) if pose is not None else (float("inf"), float("inf"))
-        features = m["extract_ms"] + m["match_ms"]
+        features = sum(stages.values())
         return QueryResult(
             name=name, status=res_status, pose=pose, gt_pose=gt.pose, t_err=t_err, r_err_deg=r_err,
-            cells_N=m["feature_idx_N"], uv_N2=uv, xyz_N3=xyz, scores_N=m["scores_N"], inlier_mask_N=mask,
-            timings={"network": 0.0, "select": features, "extract": m["extract_ms"], "match": m["match_ms"],
-                     "pnp": t_pnp, "total": features + t_pnp},
+            cells_N=np.asarray(feature_idx, dtype=np.int64), uv_N2=uv, xyz_N3=xyz, scores_N=scores, inlier_mask_N=mask,
+            timings={"network": network_ms, "select": features, **stages, "pnp": t_pnp,
+                     "total": network_ms + features + t_pnp},
             select=sel, pnp=pnp, diagnostics=diagnose(uv, xyz, mask, camera, gt),
         )

@@ -7,6 +7,8 @@ Strategies (``--select``):
 - ``dense``: a uniform grid of 4800 cells regardless of the heatmap (what DSAC* and ACE use).
 - ``random``: K random cells (a control).
 - ``sift``: no network: SIFT matched to the map's descriptors (:mod:`pixviz.core.sift`); the localizer handles it.
+- ``guided`` (and its ablations ``guided_noheat``, ``guided_noprior``): SIFT keypoints kept by the heatmap, matched
+  to the map's points near their predicted coordinates (:mod:`pixviz.core.guided`); the localizer handles them.
 """
 
 from __future__ import annotations
@@ -17,9 +19,10 @@ from typing import Literal
 import numpy as np
 from scipy.ndimage import maximum_filter
 
-Strategy = Literal["pixselect", "high", "low", "dense", "random", "sift"]
+Strategy = Literal["pixselect", "high", "low", "dense", "random", "sift", "guided", "guided_noheat", "guided_noprior"]
 HEATMAP_STRATEGIES: tuple[str, ...] = ("pixselect", "high", "low", "dense", "random")
-STRATEGIES: tuple[str, ...] = (*HEATMAP_STRATEGIES, "sift")
+GUIDED_STRATEGIES: tuple[str, ...] = ("guided", "guided_noheat", "guided_noprior")
+STRATEGIES: tuple[str, ...] = (*HEATMAP_STRATEGIES, "sift", *GUIDED_STRATEGIES)
 
 
 @dataclass(frozen=True)
@@ -37,6 +40,18 @@ class SelectConfig:
     low_band: float = 0.1
     dense_count: int = 4800
     seed: int = 0
+    # guided: SIFT keypoints with heatmap >= guided_threshold, at most guided_max_kps, each matched to the map's
+    # points within guided_radius (scene units) of its predicted coordinate, ratio test guided_ratio. Measured on
+    # the default scene (docs/guided.md): the predicted coordinate at SIFT keypoints is a median 0.63 m off;
+    # radius 0.5 / 1 / 1.5 / 2 m gave 4.9 / 2.9 / 2.2 / 2.4 cm (sift 2.0 cm) with matching 26 / 61 / 102 / 153 ms.
+    guided_threshold: float = 0.5
+    guided_max_kps: int = 1000
+    guided_radius: float = 1.5
+    guided_ratio: float = 0.8
+    # Query SIFT (sift, guided): the longer image side is scaled down to at most sift_max_size (COLMAP's
+    # max_image_size) and sift_first_octave -1 (COLMAP's default, what mapping uses) doubles the image first.
+    sift_max_size: int = 1600
+    sift_first_octave: int = -1
 
 
 def nms_maxima(heatmap_hw: np.ndarray, radius: int) -> np.ndarray:

@@ -14,6 +14,7 @@ import sqlite3
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -107,22 +108,43 @@ class SiftMatcher:
     def __init__(self, sift_map: SiftMap, conf: SiftConfig = SiftConfig(), map_conf: MapConfig | None = None) -> None:
         self.map = sift_map
         self.conf = conf
-        opts = pycolmap.FeatureExtractionOptions()
-        map_conf = map_conf or MapConfig()
-        opts.max_image_size = map_conf.max_image_size
-        opts.sift.max_num_features = conf.max_features
-        opts.num_threads = 1
+        self.max_size = (map_conf or MapConfig()).max_image_size
         pycolmap.logging.minloglevel = 2  # no glog chatter on stderr
-        self._extractor = pycolmap.FeatureExtractor.create(opts, device=pycolmap.Device.cpu)
+        self._extractors: dict[int, Any] = {}
         self._flann = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": conf.flann_checks})
         self._flann.add([sift_map.descriptors_MD])
         self._flann.train()
 
-    def features(self, rgb_HW3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Keypoints (N, 2) in pixels (COLMAP convention) and descriptors (N, 128) float32."""
+    def _extractor(self, first_octave: int):
+        if first_octave not in self._extractors:
+            opts = pycolmap.FeatureExtractionOptions()
+            opts.sift.max_num_features = self.conf.max_features
+            opts.sift.first_octave = int(first_octave)
+            opts.num_threads = 1
+            self._extractors[first_octave] = pycolmap.FeatureExtractor.create(opts, device=pycolmap.Device.cpu)
+        return self._extractors[first_octave]
+
+    def features(self, rgb_HW3: np.ndarray, *, max_size: int | None = None, first_octave: int = -1
+                 ) -> tuple[np.ndarray, np.ndarray]:
+        """Keypoints (N, 2) in pixels of the given image (COLMAP convention) and descriptors (N, 128) float32.
+
+        Args:
+            max_size: The image is downscaled so that its longer side is at most this (COLMAP's ``max_image_size``;
+                default: the mapping's, 1600); keypoints are scaled back.
+            first_octave: COLMAP's first octave: -1 (its default, as mapping) doubles the image first; 0 does not.
+        """
         gray = cv2.cvtColor(rgb_HW3, cv2.COLOR_RGB2GRAY)
-        kps, desc = self._extractor.extract_from_uint8_array(np.ascontiguousarray(gray))
-        uv = np.array([[k.x, k.y] for k in kps], dtype=np.float64).reshape(-1, 2)
+        limit = self.max_size if max_size is None else int(max_size)
+        scale = min(1.0, limit / max(gray.shape))
+        if scale < 1.0:
+            size = (max(1, round(gray.shape[1] * scale)), max(1, round(gray.shape[0] * scale)))
+            small = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+            sx, sy = gray.shape[1] / size[0], gray.shape[0] / size[1]
+            gray = small
+        else:
+            sx = sy = 1.0
+        kps, desc = self._extractor(first_octave).extract_from_uint8_array(np.ascontiguousarray(gray))
+        uv = np.array([[k.x * sx, k.y * sy] for k in kps], dtype=np.float64).reshape(-1, 2)
         return uv, np.asarray(desc.data, dtype=np.float32).reshape(-1, 128)
 
     def match(self, rgb_HW3: np.ndarray) -> dict[str, np.ndarray | float]:
@@ -133,22 +155,33 @@ class SiftMatcher:
         """
         t0 = time.perf_counter()
         uv, desc = self.features(rgb_HW3)
+        return self.match_features(uv, desc, extract_ms=(time.perf_counter() - t0) * 1e3)
+
+    def match_features(self, uv_N2: np.ndarray, desc_ND: np.ndarray, *, extract_ms: float = 0.0,
+                       feature_idx_N: np.ndarray | None = None) -> dict[str, np.ndarray | float]:
+        """:meth:`match` on features extracted already (``feature_idx_N``: their indices among the image's)."""
         t1 = time.perf_counter()
         keep_q, keep_m, score = [], [], []
-        if len(desc) and len(self.map.descriptors_MD) >= 2:
-            for m in self._flann.knnMatch(desc, k=2):
+        if len(desc_ND) and len(self.map.descriptors_MD) >= 2:
+            for m in self._flann.knnMatch(np.ascontiguousarray(desc_ND, dtype=np.float32), k=2):
                 if len(m) == 2 and m[0].distance < self.conf.ratio * m[1].distance:
                     keep_q.append(m[0].queryIdx)
                     keep_m.append(m[0].trainIdx)
                     score.append(1.0 - m[0].distance / max(m[1].distance, 1e-9))
         q, mi = np.array(keep_q, dtype=np.int64), np.array(keep_m, dtype=np.int64)
-        # One match per 3D point: keep the most distinctive.
-        if len(q):
-            order = np.argsort(-np.array(score))
-            _, first = np.unique(self.map.point_ids_M[mi[order]], return_index=True)
-            sel = order[np.sort(first)]
-            q, mi, score = q[sel], mi[sel], list(np.array(score)[sel])
+        q, mi, score = one_per_point(q, mi, np.array(score, dtype=np.float64), self.map.point_ids_M)
         t2 = time.perf_counter()
-        return {"uv_N2": uv[q] if len(q) else np.zeros((0, 2)), "xyz_N3": self.map.xyz_M3[mi] if len(mi) else np.zeros((0, 3)),
-                "scores_N": np.array(score, dtype=np.float64), "feature_idx_N": q,
-                "extract_ms": (t1 - t0) * 1e3, "match_ms": (t2 - t1) * 1e3}
+        idx = q if feature_idx_N is None else np.asarray(feature_idx_N, dtype=np.int64)[q]
+        return {"uv_N2": uv_N2[q] if len(q) else np.zeros((0, 2)),
+                "xyz_N3": self.map.xyz_M3[mi] if len(mi) else np.zeros((0, 3)),
+                "scores_N": score, "feature_idx_N": idx, "extract_ms": extract_ms, "match_ms": (t2 - t1) * 1e3}
+
+
+def one_per_point(q_K: np.ndarray, m_K: np.ndarray, score_K: np.ndarray, point_ids_M: np.ndarray):
+    """Matches (query feature, map observation, score) with one match per 3D point: the most distinctive."""
+    if not len(q_K):
+        return q_K, m_K, score_K
+    order = np.argsort(-score_K, kind="stable")
+    _, first = np.unique(point_ids_M[m_K[order]], return_index=True)
+    sel = order[np.sort(first)]
+    return q_K[sel], m_K[sel], score_K[sel]

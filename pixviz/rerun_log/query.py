@@ -46,9 +46,11 @@ def slot_label(result) -> str:
         sel = f"random K={s.max_kps}"
     elif s.strategy == "sift":
         sel = "SIFT matched to the map"
+    elif s.strategy.startswith("guided"):
+        sel = f"{s.strategy} T={s.guided_threshold} K={s.guided_max_kps} r={s.guided_radius} ratio={s.guided_ratio}"
     else:
         sel = f"pixselect T={s.threshold} nms={s.nms} K={s.max_kps}"
-    return f"{sel} / {getattr(p, 'pnp', 'pnp')}"
+    return f"{sel} / {p.backend}"
 
 
 @dataclass
@@ -155,7 +157,7 @@ class QueryLogger:
             rec.log(f"world/query/gt/{slot}/status", rr.Clear(recursive=False))
         else:
             reason = res.status.removeprefix("failed: ")
-            rec.log(f"world/query/{slot}/est", rr.Clear(recursive=True))
+            rec.log(f"world/query/{slot}/est", rr.Clear(recursive=False))  # one entity: a flat clear hides it
             rec.log(f"world/query/{slot}/error", rr.Clear(recursive=False))
             rec.log(f"world/query/gt/{slot}/status",
                     rr.Boxes2D(mins=[[2, 2]], sizes=[[cam.width - 4, cam.height - 4]], colors=[RED],

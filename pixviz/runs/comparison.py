@@ -18,7 +18,9 @@ from pixviz.runs.localize_split import LocalizeConfig, localize_all, open_locali
 from pixviz.runs.metrics import summarize
 from pixviz.runs.results import write_results
 
-DEFAULT_SETS = ",".join(HEATMAP_STRATEGIES) + "[,sift when the scene has a mapping database]"
+DEFAULT_SETS = ",".join(HEATMAP_STRATEGIES) + "[,sift,guided when the scene has a mapping database]"
+# Asked for by name only (--sets): the guided strategy's ablations.
+ABLATIONS = ("guided_noheat", "guided_noprior")
 # The paper's orderings, as (a, b): "a localizes at least as accurately as b" (SPEC.md, the method).
 CLAIMS: tuple[tuple[str, str], ...] = (("high", "low"), ("pixselect", "dense"))
 
@@ -62,7 +64,7 @@ def run_compare(loc, conf: LocalizeConfig, ckpt: Path, *, sets: list[str] | None
                 out: Path | None = None) -> dict[str, Any]:
     """:func:`main` on an open :class:`~pixviz.core.localizer.Localizer` (its cached network outputs are reused)."""
     scene = loc.scene
-    sets = sets or loc.strategies()
+    sets = sets or [s for s in loc.strategies() if s not in ABLATIONS]
     table: dict[str, Any] = {}
     t_err: dict[str, np.ndarray] = {}
     for name in sets:

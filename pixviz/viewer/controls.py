@@ -18,6 +18,9 @@ STRATEGY_HINTS = {
     "dense": "a uniform grid of 4800 cells (what DSAC*/ACE use)",
     "random": "K random cells (a control)",
     "sift": "SIFT matched to the map's descriptors (no network)",
+    "guided": "SIFT keypoints the heatmap keeps, matched to map points near their predicted coordinates",
+    "guided_noheat": "guided without the heatmap filter (every SIFT keypoint)",
+    "guided_noprior": "guided without the coordinate prior (kept keypoints matched to the whole map)",
 }
 
 
@@ -47,7 +50,18 @@ class SettingsControls:
         self.reproj = gui.add_slider("reproj. threshold px", 0.5, 30.0, 0.5, float(p.reproj_threshold),
                                      hint="RANSAC inlier threshold (pixels)")
         self.iterations = gui.add_number("RANSAC iterations", int(p.iterations), min=1, max=100000, step=1)
-        self.handles = [self.strategy, self.threshold, self.nms, self.max_kps, self.pnp, self.reproj, self.iterations]
+        self.guided_threshold = gui.add_slider("guided: heat >=", 0.0, 1.0, 0.01, float(s.guided_threshold),
+                                               hint="guided: keep SIFT keypoints where the heatmap scores this much")
+        self.guided_max_kps = gui.add_slider("guided: max keypoints", 10, 8000, 10,
+                                             int(min(max(s.guided_max_kps, 10), 8000)),
+                                             hint="guided: at most this many kept SIFT keypoints, best scores first")
+        self.guided_radius = gui.add_slider("guided: radius", 0.1, 20.0, 0.1, float(s.guided_radius),
+                                            hint="guided: map points within this distance (scene units) of the "
+                                                 "predicted coordinate are a keypoint's candidates")
+        self.guided_ratio = gui.add_slider("guided: ratio", 0.5, 1.0, 0.01, float(s.guided_ratio),
+                                           hint="guided: ratio test between the two nearest candidate points")
+        self.handles = [self.strategy, self.threshold, self.nms, self.max_kps, self.pnp, self.reproj, self.iterations,
+                        self.guided_threshold, self.guided_max_kps, self.guided_radius, self.guided_ratio]
         if on_change is not None:
             self.on_update(on_change)
         self.strategy.on_update(lambda _e: self._enable())
@@ -62,23 +76,32 @@ class SettingsControls:
         st = self.strategy.value
         self.threshold.disabled = st != "pixselect"
         self.nms.disabled = st not in ("pixselect", "high", "low")
-        self.max_kps.disabled = st in ("dense", "sift")
+        self.max_kps.disabled = st in ("dense", "sift") or st.startswith("guided")
+        self.guided_threshold.disabled = self.guided_max_kps.disabled = st not in ("guided", "guided_noprior")
+        self.guided_radius.disabled = st not in ("guided", "guided_noheat")
+        self.guided_ratio.disabled = st not in ("guided", "guided_noheat")
 
     def read(self) -> Settings:
         """The settings as the handles hold them now (unvalidated: bad values give a failed result)."""
         sel = dataclasses.replace(self._base.select, strategy=str(self.strategy.value),
                                   threshold=float(self.threshold.value), nms=int(self.nms.value),
-                                  max_kps=int(self.max_kps.value))
+                                  max_kps=int(self.max_kps.value),
+                                  guided_threshold=float(self.guided_threshold.value),
+                                  guided_max_kps=int(self.guided_max_kps.value),
+                                  guided_radius=float(self.guided_radius.value),
+                                  guided_ratio=float(self.guided_ratio.value))
         pnp = dataclasses.replace(self._base.pnp, backend=str(self.pnp.value), reproj_threshold=float(self.reproj.value),
                                   iterations=int(self.iterations.value))
         return Settings(sel, pnp)
 
     def set(self, **values) -> None:
         """Set handles by field name (``select``/``strategy``, ``threshold``, ``nms``, ``max_kps``, ``pnp``,
-        ``reproj_threshold``, ``iterations``); each runs the callbacks like a change in the browser."""
+        ``reproj_threshold``, ``iterations``, ``guided_*``); each runs the callbacks like a change in the browser."""
         names = {"select": self.strategy, "strategy": self.strategy, "threshold": self.threshold, "nms": self.nms,
                  "max_kps": self.max_kps, "pnp": self.pnp, "reproj_threshold": self.reproj,
-                 "iterations": self.iterations}
+                 "iterations": self.iterations, "guided_threshold": self.guided_threshold,
+                 "guided_max_kps": self.guided_max_kps, "guided_radius": self.guided_radius,
+                 "guided_ratio": self.guided_ratio}
         for k, v in values.items():
             if k not in names:
                 raise KeyError(f"unknown setting {k!r}")

@@ -21,8 +21,30 @@ _HINTS = {
 }
 
 
+def guided_stage(r: QueryResult) -> str | None:
+    """For a ``guided`` result, which half lost the correspondences: the heatmap filter, the coordinate prior or
+    the ratio test (None when the counts do not point at one, or for other strategies)."""
+    g = r.diagnostics.get("guided")
+    if not g:
+        return None
+    s = r.select
+    if g["kept"] < MIN_POINTS:
+        return (f"the heatmap kept {g['kept']} of {g['sift_keypoints']} SIFT keypoints (threshold "
+                f"{s.guided_threshold}): lower it, or the network finds this view unreliable")
+    if g["with_candidates"] < MIN_POINTS:
+        return (f"the coordinate prior: {g['with_candidates']} of {g['kept']} kept keypoints have a map point within "
+                f"{s.guided_radius} of their predicted coordinate (coordinates off by more than the radius)")
+    if g["matches"] < MIN_POINTS:
+        return (f"the ratio test ({s.guided_ratio}) among the candidates kept {g['matches']} of "
+                f"{g['with_candidates']} keypoints (descriptors do not tell the nearby points apart)")
+    return None
+
+
 def failure_reason(r: QueryResult, extent: float) -> str:
     """One line: the most likely reason the query failed or is inaccurate (or that it is fine)."""
+    stage = guided_stage(r)
+    if not r.ok and stage is not None:
+        return f"{r.status.removeprefix('failed: ')}: {stage}"
     if not r.ok:
         reason = r.status.removeprefix("failed: ")
         for key, hint in _HINTS.items():
@@ -83,6 +105,10 @@ def diagnosis_markdown(results: dict[str, QueryResult | None], extent: float) ->
     if any("share_dark" in r.diagnostics for r in rs):
         rows.append(("on near-black", [f"{_fmt(r.diagnostics.get('share_dark'), pct=True)} (image "
                                        f"{_fmt(r.diagnostics.get('share_dark_image'), pct=True)})" for r in rs]))
+    if any("guided" in r.diagnostics for r in rs):
+        rows.append(("SIFT kps / kept / with candidates / matched", [
+            " / ".join(str(r.diagnostics["guided"][k]) for k in ("sift_keypoints", "kept", "with_candidates", "matches"))
+            if "guided" in r.diagnostics else "-" for r in rs]))
     rows.append(("ms select / PnP", [f"{r.timings.get('select', 0):.1f} / {r.timings.get('pnp', 0):.1f}" for r in rs]))
     head = "| | " + " | ".join(labels) + " |\n|---|" + "---|" * len(labels) + "\n"
     body = "".join(f"| {k} | " + " | ".join(v) + " |\n" for k, v in rows)

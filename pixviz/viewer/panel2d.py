@@ -11,6 +11,16 @@ from pixviz.core.localizer import Prediction, QueryResult
 DISPLAY_WIDTH = 560
 _INLIER = (0, 190, 255)
 _OUTLIER = (255, 0, 200)
+_DROPPED = (150, 150, 150)
+_KEPT = (255, 255, 255)
+
+
+def _draw_detections(img: np.ndarray, features: dict, scale: float) -> None:
+    """guided: every SIFT keypoint as a dot, grey where the heatmap dropped it, white where it kept it (the matched
+    ones get their inlier/outlier marks on top)."""
+    uv = np.round(features["uv_F2"] * scale - 0.5).astype(int)
+    for (x, y), kept in zip(uv, features["kept_F"]):
+        cv2.circle(img, (int(x), int(y)), 1, _KEPT if kept else _DROPPED, -1)
 
 
 def heatmap_layer(pred: Prediction, size_wh: tuple[int, int], scale: float) -> np.ndarray:
@@ -34,7 +44,8 @@ def compose(rgb: np.ndarray, pred: Prediction | None, result: QueryResult | None
     Args:
         rgb: The query image at its original size.
         pred: Network outputs (None for strategies without a heatmap: then only the image and keypoints).
-        result: The localization result whose keypoints are drawn (inliers cyan, outliers magenta).
+        result: The localization result whose keypoints are drawn (inliers cyan, outliers magenta; for ``guided``
+            also every SIFT keypoint, white where the heatmap kept it, grey where it dropped it).
         opacity: Heatmap opacity in [0, 1].
         title: A line of text drawn on a dark band at the top.
         cache: A dict reused between calls to keep the resized image and heatmap layer of the same query.
@@ -55,6 +66,8 @@ def compose(rgb: np.ndarray, pred: Prediction | None, result: QueryResult | None
         img = cv2.addWeighted(base, 1.0 - opacity, layer, opacity, 0.0)
     else:
         img = base.copy()
+    if result is not None and show_keypoints and result.features is not None:
+        _draw_detections(img, result.features, scale)
     if result is not None and show_keypoints and len(result.uv_N2):
         uv = result.uv_N2 * scale - 0.5
         mask = result.inlier_mask_N if len(result.inlier_mask_N) == len(uv) else np.zeros(len(uv), bool)

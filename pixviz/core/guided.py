@@ -1,0 +1,183 @@
+"""The ``guided`` strategy: the heatmap as a detector and the predicted coordinates as a prior for matching to the map.
+
+1. Keypoints: the query's SIFT keypoints, kept where the heatmap (bilinear at the keypoint) scores >= T, at most K
+   by score (the heatmap as the outlier filter the paper says it is).
+2. Candidates: the map's 3D points within ``radius`` of the keypoint's predicted scene coordinate (the network's
+   output cell holding the keypoint), from a KD-tree built once per scene; no candidate, no match.
+3. The keypoint's descriptor against those candidates only: each candidate point's distance is its nearest
+   observation's; the ratio test runs between the two nearest *points* (a lone candidate passes), one match per 3D
+   point (the most distinctive); then PnP-RANSAC with the configured backend.
+
+Ablations (strategies of their own, so that one ``compare`` run shows what each half buys): ``guided_noheat`` keeps
+every SIFT keypoint (no heatmap filter, no K), ``guided_noprior`` matches the kept keypoints against the whole map
+(the ``sift`` strategy's matcher).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.ndimage import map_coordinates
+from scipy.spatial import cKDTree
+
+from pixviz.core.prediction import Prediction
+from pixviz.core.sift import SiftMap, SiftMatcher, one_per_point
+
+# strategy -> (heatmap filter, coordinate prior)
+GUIDED: dict[str, tuple[bool, bool]] = {"guided": (True, True), "guided_noheat": (False, True),
+                                        "guided_noprior": (True, False)}
+
+
+class CandidateIndex:
+    """The map's 3D points in a KD-tree, each with the rows of its observations' descriptors."""
+
+    def __init__(self, sift_map: SiftMap) -> None:
+        ids, first, point_M = np.unique(sift_map.point_ids_M, return_index=True, return_inverse=True)
+        self.map = sift_map
+        self.xyz_P3 = sift_map.xyz_M3[first]
+        self.obs_order_M = np.argsort(point_M, kind="stable")  # observations grouped by point
+        self.obs_start_P1 = np.searchsorted(point_M[self.obs_order_M], np.arange(len(ids) + 1))
+        self.tree = cKDTree(self.xyz_P3)
+
+    def candidates(self, xyz_N3: np.ndarray, radius: float) -> list[list[int]]:
+        """Per query coordinate, the rows of the points within ``radius`` (scene units)."""
+        if not len(xyz_N3):
+            return []
+        return list(self.tree.query_ball_point(np.asarray(xyz_N3, dtype=np.float64), r=float(radius)))
+
+    def observations(self, points: list[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Observation rows of ``points`` and, for each, its position in ``points``."""
+        pts = np.asarray(points, dtype=np.int64)
+        counts = self.obs_start_P1[pts + 1] - self.obs_start_P1[pts]
+        starts = np.repeat(self.obs_start_P1[pts], counts)
+        offsets = np.arange(counts.sum()) - np.repeat(np.cumsum(counts) - counts, counts)
+        return self.obs_order_M[starts + offsets], np.repeat(np.arange(len(pts)), counts)
+
+
+def heat_at(pred: Prediction, uv_N2: np.ndarray) -> np.ndarray:
+    """The heatmap, bilinear, at pixel positions (COLMAP convention, as the cells' ``uv_hw2``)."""
+    fy, fx = _cell_coords(pred, uv_N2)
+    return map_coordinates(np.nan_to_num(pred.heatmap_hw.astype(np.float64)), [fy, fx], order=1, mode="nearest")
+
+
+def cell_of(pred: Prediction, uv_N2: np.ndarray) -> np.ndarray:
+    """Flat index of the output cell holding each pixel position."""
+    h, w = pred.heatmap_hw.shape
+    fy, fx = _cell_coords(pred, uv_N2)
+    return np.clip(np.rint(fy), 0, h - 1).astype(np.int64) * w + np.clip(np.rint(fx), 0, w - 1).astype(np.int64)
+
+
+def _cell_coords(pred: Prediction, uv_N2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    uv = pred.uv_hw2
+    h, w = pred.heatmap_hw.shape
+    sx = (uv[0, -1, 0] - uv[0, 0, 0]) / max(w - 1, 1)
+    sy = (uv[-1, 0, 1] - uv[0, 0, 1]) / max(h - 1, 1)
+    return (uv_N2[:, 1] - uv[0, 0, 1]) / sy, (uv_N2[:, 0] - uv[0, 0, 0]) / sx
+
+
+@dataclass
+class GuidedMatches:
+    """What the strategy matched, and what it kept and dropped on the way (for the viewer)."""
+
+    uv_N2: np.ndarray
+    xyz_N3: np.ndarray
+    scores_N: np.ndarray
+    feature_idx_N: np.ndarray  # the matched features' indices among the image's SIFT keypoints
+    kept_K: np.ndarray  # indices of the SIFT keypoints the heatmap kept
+    heat_F: np.ndarray  # the heatmap at every SIFT keypoint
+    n_with_candidates: int  # kept keypoints with at least one candidate point (all of them without the prior)
+    timings: dict[str, float]
+
+
+def keep_reliable(heat_F: np.ndarray, threshold: float, max_kps: int) -> np.ndarray:
+    """Indices of the keypoints scoring >= ``threshold``, at most ``max_kps``, best first."""
+    idx = np.flatnonzero(heat_F >= threshold)
+    return idx[np.argsort(-heat_F[idx], kind="stable")][: max(int(max_kps), 0)]
+
+
+def match_guided(pred: Prediction, uv_F2: np.ndarray, desc_FD: np.ndarray, index: CandidateIndex,
+                 matcher: SiftMatcher, sel, *, heatmap: bool = True, prior: bool = True) -> GuidedMatches:
+    """Steps 1-3 of the module docstring on one query's SIFT features (``sel``: a SelectConfig's guided fields)."""
+    t0 = time.perf_counter()
+    heat_F = heat_at(pred, uv_F2) if len(uv_F2) else np.zeros(0)
+    kept = keep_reliable(heat_F, sel.guided_threshold, sel.guided_max_kps) if heatmap else np.arange(len(uv_F2))
+    t1 = time.perf_counter()
+    if not prior:
+        m = matcher.match_features(uv_F2[kept], desc_FD[kept], feature_idx_N=kept)
+        t2 = time.perf_counter()
+        return GuidedMatches(m["uv_N2"], m["xyz_N3"], m["scores_N"], m["feature_idx_N"], kept, heat_F, len(kept),
+                             {"filter": (t1 - t0) * 1e3, "candidates": 0.0, "match": (t2 - t1) * 1e3})
+    cells_K = cell_of(pred, uv_F2[kept])
+    cands = index.candidates(pred.coords_at(cells_K).astype(np.float64), sel.guided_radius)
+    t2 = time.perf_counter()
+    q, obs, score = _match_candidates(kept, cands, desc_FD, index, sel.guided_ratio, locality_K=cells_K)
+    q, obs, score = one_per_point(q, obs, score, index.map.point_ids_M)
+    t3 = time.perf_counter()
+    return GuidedMatches(uv_F2[q].reshape(-1, 2), index.map.xyz_M3[obs].reshape(-1, 3), score, q, kept, heat_F,
+                         sum(1 for c in cands if c),
+                         # candidates: the coordinate head on the kept keypoints' cells, then the KD-tree
+                         {"filter": (t1 - t0) * 1e3, "candidates": (t2 - t1) * 1e3, "match": (t3 - t2) * 1e3})
+
+
+def _match_candidates(kept: np.ndarray, cands: list[list[int]], desc_FD: np.ndarray, index: CandidateIndex,
+                      ratio: float, *, chunk: int = 32, locality_K: np.ndarray | None = None
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per kept keypoint, the nearest candidate point (by its nearest observation) if it passes the ratio test
+    against the second nearest point. Returns (feature index, observation row, 1 - ratio), in ``kept``'s order.
+
+    Vectorized over ``chunk`` keypoints at a time, taken in ``locality_K`` order (their output cells) so that a
+    chunk's keypoints share candidates: one matrix product per chunk against the observations it meets. (Default
+    scene, radius 1, ~300 kept keypoints with ~70 candidate points each: a loop over keypoints took 167 ms, one
+    product per 128 keypoints in raster order 213 ms, 32 neighbours per product 50 ms.)"""
+    order = np.argsort(locality_K, kind="stable") if locality_K is not None else np.arange(len(kept))
+    out = [_match_chunk(kept[order[i:i + chunk]], [cands[j] for j in order[i:i + chunk]], desc_FD, index, ratio)
+           for i in range(0, len(kept), chunk)]
+    if not out:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64)
+    q, obs, score = (np.concatenate(parts) for parts in zip(*out))
+    back = np.argsort(np.searchsorted(kept, q) if np.all(np.diff(kept) > 0) else _positions(kept, q), kind="stable")
+    return q[back], obs[back], score[back]
+
+
+def _positions(kept: np.ndarray, q: np.ndarray) -> np.ndarray:
+    where = {int(f): i for i, f in enumerate(kept)}
+    return np.array([where[int(f)] for f in q], np.int64)
+
+
+def _match_chunk(kept, cands, desc_FD, index: CandidateIndex, ratio: float):
+    n_cand = np.array([len(c) for c in cands], np.int64)
+    if not n_cand.sum():
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64)
+    cand_kp = np.repeat(np.arange(len(kept)), n_cand)  # per candidate (keypoint, point) pair: its keypoint
+    cand_point = np.concatenate([np.asarray(c, np.int64) for c in cands if c])
+    rows, owner = index.observations(cand_point)  # observations grouped by candidate pair, in order
+    # Distances by one matrix product between the chunk's descriptors and the observations they meet (gathering a
+    # descriptor per pair instead moved ~100 MB per chunk at radius 1 and took longer than the loop it replaced).
+    # The chunk's distinct candidate points and their observations: column k of the product is urows[k]; a
+    # pair's j-th observation is its point's j-th.
+    upoints, pair_point = np.unique(cand_point, return_inverse=True)
+    urows, uowner = index.observations(upoints)
+    ustart = np.searchsorted(uowner, np.arange(len(upoints)))
+    starts = np.searchsorted(owner, np.arange(len(cand_point)))
+    col = ustart[pair_point[owner]] + (np.arange(len(owner)) - starts[owner])
+    a = desc_FD[kept].astype(np.float32)
+    b = index.map.descriptors_MD[urows].astype(np.float32)
+    d2 = (a * a).sum(1)[:, None] + (b * b).sum(1)[None, :] - 2.0 * a @ b.T
+    dist = np.sqrt(np.maximum(d2[cand_kp[owner], col], 0.0))
+    per_cand = np.minimum.reduceat(dist, starts)  # a point's distance: its nearest observation's
+    # the nearest observation of each candidate pair (the match's descriptor row): the first reaching the minimum
+    at_min = np.flatnonzero(dist == per_cand[owner])
+    _, first = np.unique(owner[at_min], return_index=True)
+    best_obs = rows[at_min[first]]
+    # per keypoint: the nearest and second nearest candidate point
+    by_kp = np.lexsort((per_cand, cand_kp))
+    kp_start = np.searchsorted(cand_kp[by_kp], np.arange(len(kept)))
+    has = n_cand > 0
+    best = by_kp[kp_start[has]]
+    d1 = per_cand[best]
+    d2 = np.where(n_cand[has] > 1, per_cand[by_kp[np.minimum(kp_start[has] + 1, len(by_kp) - 1)]], np.inf)
+    ok = d1 < ratio * d2  # a lone candidate passes (d2 = inf)
+    score = np.where(np.isfinite(d2), 1.0 - d1 / np.where(d2 > 0, d2, 1.0), 1.0)
+    return kept[has][ok].astype(np.int64), best_obs[best][ok], score[ok].astype(np.float64)

@@ -1,0 +1,217 @@
+"""The ``guided`` strategy: candidate search, the heatmap filter, the coordinate prior, and a real query."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pixviz.core.guided import CandidateIndex, cell_of, heat_at, keep_reliable, match_guided
+from pixviz.core.localizer import Localizer
+from pixviz.core.pnp import PnPConfig
+from pixviz.core.prediction import Prediction
+from pixviz.core.selection import SelectConfig
+from pixviz.core.sift import SiftMap, SiftMatcher
+from pixviz.data.geometry import unproject
+from pixviz.data.scene import load_scene
+
+
+def _map(xyz_P3: np.ndarray, desc_PD: np.ndarray, obs_per_point: int = 2, seed: int = 0) -> SiftMap:
+    """Each point observed ``obs_per_point`` times, with its descriptor plus a little noise."""
+    rng = np.random.default_rng(seed)
+    ids = np.repeat(np.arange(1, len(xyz_P3) + 1), obs_per_point)
+    desc = np.repeat(desc_PD, obs_per_point, axis=0) + rng.normal(0, 1.0, (len(ids), desc_PD.shape[1]))
+    return SiftMap(desc.astype(np.float32), ids, np.repeat(xyz_P3, obs_per_point, axis=0))
+
+
+def test_candidates_are_the_points_within_the_radius_and_none_far_away():
+    rng = np.random.default_rng(0)
+    xyz = rng.uniform(-10, 10, (500, 3))
+    index = CandidateIndex(_map(xyz, rng.uniform(0, 100, (500, 128)), obs_per_point=3))
+    queries = np.array([[0.0, 0.0, 0.0], [5.0, -5.0, 2.0], [100.0, 100.0, 100.0]])
+    for q, found in zip(queries, index.candidates(queries, 2.5)):
+        want = np.flatnonzero(np.linalg.norm(index.xyz_P3 - q, axis=1) <= 2.5)
+        assert sorted(found) == sorted(want)
+    assert index.candidates(queries[2:], 2.5) == [[]]  # nothing near: no candidate, no match
+    assert index.candidates(np.zeros((0, 3)), 2.5) == []
+    rows, owner = index.observations([4, 7])
+    assert len(rows) == 6 and list(np.bincount(owner)) == [3, 3]
+    assert np.allclose(index.map.xyz_M3[rows[owner == 0]], index.xyz_P3[4])
+
+
+def _match_one_by_one(kept, cands, desc_FD, index, ratio):
+    """The ratio test among candidate points, written plainly: what the vectorized matcher must give."""
+    q, obs, score = [], [], []
+    for f, points in zip(kept, cands):
+        if not points:
+            continue
+        rows, owner = index.observations(points)
+        dist = np.linalg.norm(index.map.descriptors_MD[rows] - desc_FD[f], axis=1)
+        per_point = np.full(len(points), np.inf)
+        np.minimum.at(per_point, owner, dist)
+        order = np.argsort(per_point, kind="stable")
+        best, second = per_point[order[0]], per_point[order[1]] if len(points) > 1 else np.inf
+        if best < ratio * second:
+            q.append(f)
+            obs.append(int(rows[owner == order[0]][np.argmin(dist[owner == order[0]])]))
+            score.append(1 - best / second if np.isfinite(second) else 1.0)
+    return np.array(q), np.array(obs), np.array(score)
+
+
+def test_the_vectorized_ratio_test_equals_the_plain_one():
+    from pixviz.core.guided import _match_candidates
+
+    rng = np.random.default_rng(0)
+    n_points = 400
+    xyz = rng.uniform(-5, 5, (n_points, 3))
+    sift_map = _map(xyz, rng.uniform(0, 100, (n_points, 128)), obs_per_point=3)
+    sift_map.descriptors_MD += rng.normal(0, 20, sift_map.descriptors_MD.shape).astype(np.float32)
+    index = CandidateIndex(sift_map)
+    desc = (sift_map.descriptors_MD[rng.integers(0, len(sift_map.point_ids_M), 300)]
+            + rng.normal(0, 15, (300, 128))).astype(np.float32)
+    kept = np.arange(300)
+    cands = index.candidates(rng.uniform(-5, 5, (300, 3)), 1.5)
+    assert sum(not c for c in cands) > 0 and sum(len(c) == 1 for c in cands) > 0  # empty and lone candidates too
+    want = _match_one_by_one(kept, cands, desc, index, 0.9)
+    got = _match_candidates(kept, cands, desc, index, 0.9, chunk=37)  # chunk boundaries inside the keypoints
+    assert len(want[0]) > 10
+    assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]) and np.allclose(got[2], want[2])
+
+
+def _grid_prediction(h: int, w: int, stride: int, heat_hw: np.ndarray, coords_hw3: np.ndarray) -> Prediction:
+    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+    uv = np.stack([(jj + 0.5) * stride, (ii + 0.5) * stride], -1).astype(np.float64)
+    return Prediction(heat_hw.astype(np.float32), coords_hw3.astype(np.float32), uv)
+
+
+def test_heat_is_bilinear_at_keypoints_and_cells_hold_them():
+    h, w, stride = 4, 6, 8
+    heat = np.zeros((h, w))
+    heat[:, 3:] = 1.0  # a step between cell columns 2 and 3 (pixel centres 20 and 28)
+    pred = _grid_prediction(h, w, stride, heat, np.zeros((h, w, 3)))
+    uv = np.array([[20.0, 12.0], [24.0, 12.0], [28.0, 12.0], [2.0, 2.0]])
+    assert np.allclose(heat_at(pred, uv), [0.0, 0.5, 1.0, 0.0])
+    assert list(cell_of(pred, uv)) == [1 * w + 2, 1 * w + 2, 1 * w + 3, 0]  # 24 is halfway: rounds to even
+    assert list(keep_reliable(np.array([0.2, 0.9, 0.6, 0.95]), 0.5, 2)) == [3, 1]
+
+
+def test_the_prior_rescues_a_match_the_ratio_test_throws_away():
+    """Two map points 10 m apart with the same descriptor (a repetitive facade): plain matching cannot tell them
+    apart (ratio ~1), the prior (2 m around the predicted coordinate) keeps only the right one. The heatmap drops
+    the keypoint it scores low."""
+    rng = np.random.default_rng(1)
+    d = rng.uniform(0, 100, (1, 128))
+    others = rng.uniform(0, 100, (20, 128))
+    xyz = np.vstack([[0.0, 0.0, 10.0], [10.0, 0.0, 10.0], rng.uniform(-50, 50, (20, 3)) + [0, 0, 100]])
+    sift_map = _map(xyz, np.vstack([d, d, others]))
+    index, matcher = CandidateIndex(sift_map), SiftMatcher(sift_map)
+    h, w, stride = 4, 4, 8
+    heat = np.ones((h, w))
+    heat[3, 3] = 0.0
+    coords = np.zeros((h, w, 3))
+    coords[1, 1] = [0.3, 0.2, 10.1]  # the predicted coordinate at the first keypoint: 0.4 m from point 0
+    pred = _grid_prediction(h, w, stride, heat, coords)
+    uv = np.array([[12.0, 12.0], [28.0, 28.0]])  # cells (1, 1) and (3, 3)
+    desc = np.vstack([d, others[5]]).astype(np.float32)
+    sel = SelectConfig(strategy="guided", guided_radius=2.0)
+    m = match_guided(pred, uv, desc, index, matcher, sel)
+    assert list(m.kept_K) == [0] and m.n_with_candidates == 1  # keypoint 1 scores 0 on the heatmap
+    assert list(m.feature_idx_N) == [0] and np.allclose(m.xyz_N3, [[0.0, 0.0, 10.0]])
+    plain = match_guided(pred, uv, desc, index, matcher, sel, prior=False)
+    assert len(plain.feature_idx_N) == 0  # the ratio test between the twin points rejects it
+    # without the heatmap filter the second keypoint is tried too: its predicted coordinate (0, 0, 0) has no
+    # map point within 2 m, so it gets no candidate and no match
+    everything = match_guided(pred, uv, desc, index, matcher, sel, heatmap=False)
+    assert list(everything.kept_K) == [0, 1] and everything.n_with_candidates == 1
+    assert list(everything.feature_idx_N) == [0]
+    assert not match_guided(pred, uv, desc, index, matcher, dataclasses.replace(sel, guided_radius=0.1)).uv_N2.size
+
+
+def _depth_oracle(scene, name: str, stride: int = 8, noise: float = 0.1) -> Prediction:
+    """Scene coordinates from GT depth plus noise, heat 1 where there is geometry (not sky)."""
+    cam, pose, depth = scene.camera(name), scene.pose(name), scene.depth(name)
+    h, w = cam.height // stride, cam.width // stride
+    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+    uv = np.stack([(jj + 0.5) * stride, (ii + 0.5) * stride], -1).astype(np.float64)
+    d = depth[uv[..., 1].astype(int), uv[..., 0].astype(int)].astype(np.float64)
+    ok = np.isfinite(d) & (d > 0)
+    xyz = np.zeros((h, w, 3))
+    xyz[ok] = unproject(cam, pose, uv[ok], d[ok]) + np.random.default_rng(0).normal(0, noise, (ok.sum(), 3))
+    return Prediction(ok.astype(np.float32), xyz.astype(np.float32), uv)
+
+
+class _WithOracle(Localizer):
+    has_network = True  # the predictions put in its cache (GT depth + noise) stand in for a network
+
+
+@pytest.fixture(scope="module")
+def oracle_localizer(tiny_scene):
+    scene = load_scene(tiny_scene)
+    loc = _WithOracle(scene, model=None)
+    for n in scene.test_names:
+        loc._cache.put(n, _depth_oracle(scene, n))
+    return loc
+
+
+def test_a_tiny_scene_query_localizes_with_guided_where_sift_does(oracle_localizer):
+    loc = oracle_localizer
+    sel, pnp = SelectConfig(), PnPConfig()
+    extent = loc.scene.extent()
+    both = 0
+    for name in loc.scene.test_names:
+        sift = loc.localize(name, dataclasses.replace(sel, strategy="sift"), pnp)
+        guided = loc.localize(name, dataclasses.replace(sel, strategy="guided"), pnp)
+        if sift.ok and sift.t_err < 0.01 * extent:
+            assert guided.ok and guided.t_err < 0.01 * extent, (name, sift.t_err, guided.status, guided.t_err)
+            both += 1
+        g = guided.diagnostics["guided"]
+        assert g["matches"] == guided.n_keypoints <= g["with_candidates"] <= g["kept"] <= g["sift_keypoints"]
+        assert guided.features["kept_F"].sum() == g["kept"] and len(guided.features["uv_F2"]) == g["sift_keypoints"]
+        for stage in ("network", "extract", "filter", "candidates", "match", "pnp", "total"):
+            assert stage in guided.timings
+    assert both >= len(loc.scene.test_names) // 2
+
+
+def test_compare_lists_guided_and_its_ablations_with_stage_timings(oracle_localizer, tmp_path):
+    from pixviz.runs.comparison import run_compare
+    from pixviz.runs.localize_split import LocalizeConfig
+
+    ckpt = tmp_path / "none.pt"
+    ckpt.write_bytes(b"")
+    sets = ["guided", "guided_noheat", "guided_noprior", "sift"]
+    table = run_compare(oracle_localizer, LocalizeConfig(), ckpt, sets=sets, out=tmp_path / "cmp")
+    assert list(table["strategies"]) == sets
+    for name in sets:
+        assert (tmp_path / "cmp" / name / "results.jsonl").is_file()
+        ms = table["strategies"][name]["median_ms"]
+        assert {"extract", "match", "pnp"} <= set(ms)
+    for name in sets[:3]:
+        assert {"network", "filter", "candidates"} <= set(table["strategies"][name]["median_ms"])
+
+
+def test_the_viewer_offers_guided_with_live_controls_and_draws_its_keypoints(oracle_localizer, tmp_path):
+    from pixviz.rerun_log.serve import free_port
+    from pixviz.viewer.debugger import ViewerApp
+
+    loc = oracle_localizer
+    app = ViewerApp(loc.scene, loc, host="127.0.0.1", port=free_port(), export_dir=tmp_path / "exports")
+    try:
+        assert app.wait_split(120)
+        assert {"guided", "guided_noheat", "guided_noprior"} <= set(app.gui.controls_a.strategy.options)
+        plain = app.panels["A"].copy()
+        app.set_settings(strategy="guided", guided_radius=0.7, guided_threshold=0.4, guided_ratio=0.85)
+        r = app.results["A"]
+        assert r.select.strategy == "guided" and (r.select.guided_radius, r.select.guided_threshold,
+                                                  r.select.guided_ratio) == (0.7, 0.4, 0.85)
+        assert r.diagnostics["guided"]["sift_keypoints"] > r.n_keypoints > 0
+        assert not app.gui.controls_a.guided_radius.disabled and app.gui.controls_a.threshold.disabled
+        # the panel now carries the SIFT keypoints (grey dropped, white kept) beside the matched ones
+        panel = app.panels["A"]
+        grey = (np.abs(panel.astype(int) - 150).sum(-1) == 0).sum()
+        assert grey > (np.abs(plain.astype(int) - 150).sum(-1) == 0).sum()
+        assert "SIFT kps / kept / with candidates / matched" in app.gui.diagnosis.content
+        app.set_settings(strategy="pixselect")
+        assert app.gui.controls_a.guided_radius.disabled and app.results["A"].features is None
+    finally:
+        app.stop()
