@@ -1,4 +1,5 @@
-"""Shared test helpers: paths to ../shared/data, running the CLI, and the browser tests' chromium."""
+"""Shared test helpers: paths to ../shared/data, running the CLI, the browser tests' chromium, and network
+outputs made from GT depth."""
 
 from __future__ import annotations
 
@@ -84,3 +85,25 @@ def require_chromium():
             pytest.fail(f"browser test under CI=true: {problem}", pytrace=False)
         pytest.skip(problem)
     return sync_api, str(exe)
+
+
+def depth_oracle(scene, name: str, *, stride: int = 16, noise: float = 0.01, seed: int = 0, random_heat: bool = True):
+    """Network outputs from GT depth: exact scene coordinates plus noise at stride cells; sky cells get no heat,
+    the others a random score (``random_heat``) or 1."""
+    import numpy as np
+
+    from pixviz.core.prediction import Prediction
+    from pixviz.data.geometry import unproject
+
+    cam, pose, depth = scene.camera(name), scene.pose(name), scene.depth(name)
+    h, w = cam.height // stride, cam.width // stride
+    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
+    uv = np.stack([(jj + 0.5) * stride, (ii + 0.5) * stride], -1).astype(np.float64)
+    d = depth[uv[..., 1].astype(int), uv[..., 0].astype(int)].astype(np.float64)
+    ok = np.isfinite(d) & (d > 0)
+    xyz = np.zeros((h, w, 3))
+    xyz[ok] = unproject(cam, pose, uv[ok], d[ok])
+    rng = np.random.default_rng(seed)
+    xyz[ok] += rng.normal(0, noise, (ok.sum(), 3))
+    heat = np.where(ok, rng.random((h, w)) if random_heat else 1.0, 0.0).astype(np.float32)
+    return Prediction(heat, xyz.astype(np.float32), uv, network_ms=1.0)

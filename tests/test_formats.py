@@ -122,7 +122,7 @@ def test_cambridge_scene_round_trip(tmp_path):
         uv_proj, _ = project(scene.camera(name), scene.pose(name), xyz)
         assert np.abs(uv_proj - uv).max() < 1e-3  # NVM centre-relative coords mapped to COLMAP pixels
     assert all(len(scene.observations(n)[0]) == 0 for n, _ in test)
-    assert scene.camera(test[0][0]).model.name == "SIMPLE_RADIAL"
+    assert scene.camera(test[0][0]).model.name == "RADIAL"
 
 
 def test_cambridge_scene_missing_image_is_named(tmp_path):
@@ -272,8 +272,8 @@ def test_nvm_radial_projects_as_the_nvm_model(tmp_path):
     scene = load_scene(tmp_path)
     for k, (name, pose) in enumerate(train):
         cam = scene.camera(name)
-        assert cam.model.name == "SIMPLE_RADIAL" and (cam.width, cam.height) == (w, h)
-        np.testing.assert_allclose(cam.params[:3], [focals[k], w / 2, h / 2])
+        assert cam.model.name == "RADIAL" and (cam.width, cam.height) == (w, h)
+        np.testing.assert_allclose(cam.params, [focals[k], w / 2, h / 2, -radials[k], 3 * radials[k] ** 2])
         nvm_px = obs[k] + [w / 2, h / 2]  # the NVM model's measurement as a COLMAP pixel
         uv, xyz, _ = scene.observations(name)
         np.testing.assert_allclose(uv, nvm_px, atol=1e-5)  # observations kept as measured (distorted)
@@ -286,12 +286,13 @@ def test_nvm_radial_projects_as_the_nvm_model(tmp_path):
         assert displacement.max() > 1.0  # the distortion matters at this size
         big = displacement > 0.05
         assert big.sum() > 20
-        # first order: error / displacement is about 3 r |n|^2 (0.09 at |n| = 0.6); a wrong sign gives 2, none 1
-        assert (error[big] / displacement[big]).max() < 0.15, (error / np.maximum(displacement, 1e-12)).max()
+        # second order (k1 = -r, k2 = 3 r^2): error / displacement is about 12 r^2 |n|^4 (0.01 at |n| = 0.6; the
+        # first order alone left 3 r |n|^2, 0.09); a wrong sign gives 2, no distortion 1
+        assert (error[big] / displacement[big]).max() < 0.03, (error / np.maximum(displacement, 1e-12)).max()
         # and the other way: a measured pixel undistorts onto the ray of its 3D point
         ray = np.asarray(cam.cam_from_img(np.ascontiguousarray(nvm_px)))
         ideal = Xc[:, :2] / Xc[:, 2:3]
-        assert (np.linalg.norm(ray - ideal, axis=1)[big] * focals[k] / displacement[big]).max() < 0.15
+        assert (np.linalg.norm(ray - ideal, axis=1)[big] * focals[k] / displacement[big]).max() < 0.03
 
 
 def test_cambridge_focal_fallback(tmp_path):
@@ -303,7 +304,7 @@ def test_cambridge_focal_fallback(tmp_path):
     assert [scene.camera(n).params[0] for n, _ in train] == pytest.approx([100.0, 130.0, 170.0])
     for name, _ in test:
         cam = scene.camera(name)
-        np.testing.assert_allclose(cam.params, [130.0, w / 2, h / 2, 0.0])  # the median of 100, 130, 170
+        np.testing.assert_allclose(cam.params, [130.0, w / 2, h / 2, 0.0, 0.0])  # the median of 100, 130, 170
         # a pinhole camera: a point 1 unit right of the axis at depth 130 lands 1 px right of the centre
         assert np.allclose(cam.img_from_cam(np.array([[1.0, -2.0, 130.0]])), [[w / 2 + 1, h / 2 - 2]])
 
@@ -316,7 +317,7 @@ def test_cambridge_focal_fallback(tmp_path):
         cam = scene.camera(name)
         f = cam.params[0]
         assert np.degrees(2 * np.arctan(w / 2 / f)) == pytest.approx(60.0)  # horizontal field of view
-        assert cam.params[3] == 0.0
+        assert cam.params[3] == 0.0 and cam.params[4] == 0.0
 
 
 @pytest.mark.parametrize("focal,match", [("0", "focal length 0.0 is not positive"),

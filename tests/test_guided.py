@@ -13,8 +13,9 @@ from pixviz.core.pnp import PnPConfig
 from pixviz.core.prediction import Prediction
 from pixviz.core.selection import SelectConfig
 from pixviz.core.sift import SiftMap, SiftMatcher
-from pixviz.data.geometry import unproject
 from pixviz.data.scene import load_scene
+
+from .helpers import depth_oracle
 
 
 def _map(xyz_P3: np.ndarray, desc_PD: np.ndarray, obs_per_point: int = 2, seed: int = 0) -> SiftMap:
@@ -128,19 +129,6 @@ def test_the_prior_rescues_a_match_the_ratio_test_throws_away():
     assert not match_guided(pred, uv, desc, index, matcher, dataclasses.replace(sel, guided_radius=0.1)).uv_N2.size
 
 
-def _depth_oracle(scene, name: str, stride: int = 8, noise: float = 0.1) -> Prediction:
-    """Scene coordinates from GT depth plus noise, heat 1 where there is geometry (not sky)."""
-    cam, pose, depth = scene.camera(name), scene.pose(name), scene.depth(name)
-    h, w = cam.height // stride, cam.width // stride
-    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
-    uv = np.stack([(jj + 0.5) * stride, (ii + 0.5) * stride], -1).astype(np.float64)
-    d = depth[uv[..., 1].astype(int), uv[..., 0].astype(int)].astype(np.float64)
-    ok = np.isfinite(d) & (d > 0)
-    xyz = np.zeros((h, w, 3))
-    xyz[ok] = unproject(cam, pose, uv[ok], d[ok]) + np.random.default_rng(0).normal(0, noise, (ok.sum(), 3))
-    return Prediction(ok.astype(np.float32), xyz.astype(np.float32), uv)
-
-
 class _WithOracle(Localizer):
     has_network = True  # the predictions put in its cache (GT depth + noise) stand in for a network
 
@@ -150,7 +138,7 @@ def oracle_localizer(tiny_scene):
     scene = load_scene(tiny_scene)
     loc = _WithOracle(scene, model=None)
     for n in scene.test_names:
-        loc._cache.put(n, _depth_oracle(scene, n))
+        loc._cache.put(n, depth_oracle(scene, n, stride=8, noise=0.1, seed=0, random_heat=False))
     return loc
 
 

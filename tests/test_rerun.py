@@ -29,7 +29,7 @@ from pixviz.rerun_log import LAYOUTS, RunRecorder, record_run  # noqa: E402
 from pixviz.rerun_log.common import GREEN, RED, SLOT_LINE_COLORS  # noqa: E402
 from pixviz.rerun_log.readback import read_recording  # noqa: E402
 
-from .helpers import ROOT, TEMPLE, listening_addresses, require_chromium, run_cli, temple_subset
+from .helpers import ROOT, TEMPLE, depth_oracle, listening_addresses, require_chromium, run_cli, temple_subset
 
 pytestmark = pytest.mark.skipif(not TEMPLE.is_dir(), reason="shared data (templeRing_colmap) not found")
 
@@ -555,22 +555,6 @@ def test_demo_sized_recording_shows_the_first_query_in_chromium(tmp_path):
 
 
 # --- the synthetic scene (z up, GT depth) ------------------------------------------------------------------------
-def depth_oracle(scene, name: str, *, stride: int = 16, noise: float = 0.01, seed: int = 0) -> Prediction:
-    """Exact scene coordinates from GT depth (plus noise) at stride-16 cells; sky cells get no heat."""
-    cam, pose, depth = scene.camera(name), scene.pose(name), scene.depth(name)
-    h, w = cam.height // stride, cam.width // stride
-    jj, ii = np.meshgrid(np.arange(w), np.arange(h))
-    uv = np.stack([(jj + 0.5) * stride, (ii + 0.5) * stride], -1).astype(np.float64)
-    d = depth[uv[..., 1].astype(int), uv[..., 0].astype(int)].astype(np.float64)
-    ok = np.isfinite(d) & (d > 0)
-    xyz = np.zeros((h, w, 3))
-    xyz[ok] = unproject(cam, pose, uv[ok], d[ok])
-    rng = np.random.default_rng(seed)
-    xyz[ok] += rng.normal(0, noise, (ok.sum(), 3))
-    heat = np.where(ok, rng.random((h, w)), 0.0).astype(np.float32)
-    return Prediction(heat, xyz.astype(np.float32), uv, network_ms=1.0)
-
-
 def test_synthetic_scene_upright_record_and_dense_probe(tiny_scene, tmp_path):
     from pixviz.rerun_log.static_scene import scene_up
     from pixviz.rerun_log.training import Probe

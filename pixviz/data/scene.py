@@ -289,9 +289,13 @@ def _load_cambridge(root: Path) -> Scene:
         else:
             # Test images are not in the NVM: use the train cameras' median focal (or a 60-degree FOV).
             focal, radial = (median_focal or 0.5 * w / np.tan(np.radians(30))), 0.0
-        # VisualSFM's radial term undistorts measured points; to first order it is COLMAP's k with the
-        # opposite sign (kapture converts it the same way).
-        cameras[img_id] = pycolmap.Camera(model="SIMPLE_RADIAL", width=w, height=h, params=[focal, w / 2, h / 2, -radial])
+        # VisualSFM's radial term undistorts measured points: n_u = n_d (1 + r |n_d|^2). COLMAP's RADIAL distorts,
+        # n_d = n_u (1 + k1 |n_u|^2 + k2 |n_u|^4); the series inverse gives k1 = -r (what kapture uses, first
+        # order), k2 = 3 r^2. On the Aachen cameras (r ~0.08) the first order alone left 0.6 px at half the image
+        # radius and 11 px in the corners; with k2, tests/test_formats.py's residual falls from 9% to under 3% of
+        # the distortion (first order alone fails it).
+        cameras[img_id] = pycolmap.Camera(model="RADIAL", width=w, height=h,
+                                          params=[focal, w / 2, h / 2, -radial, 3.0 * radial**2])
         images.append((img_id, name, img_id, pose))
 
     # Observations: NVM x, y are measured from the image centre.
