@@ -15,7 +15,7 @@ from pixviz.util import stopwatch  # noqa: F401  (first: its STARTED is when the
 from pixviz.util.errors import PixvizError
 
 # Sub-command name -> module in pixviz.commands exposing `register(subparsers)`; order is the --help order.
-COMMANDS = ["synth", "map", "info", "train", "localize", "eval", "compare", "record", "view", "bench", "demo"]
+COMMANDS = ["synth", "frames", "map", "info", "train", "localize", "eval", "compare", "record", "view", "bench", "demo"]
 
 
 def build_parser() -> argparse.ArgumentParser:

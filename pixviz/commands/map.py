@@ -1,4 +1,5 @@
-"""``pixviz map SCENE``: build the sparse SfM model of posed images with pycolmap."""
+"""``pixviz map SCENE``: build the sparse SfM model of posed images with pycolmap; with ``--sfm``, of images with
+no poses (structure from motion: the poses come from the reconstruction, the split after it)."""
 
 from __future__ import annotations
 
@@ -9,11 +10,16 @@ from pixviz.util.cliargs import add_dataclass_args, dataclass_from_args
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("map", help="build the sparse SfM model of posed images (pycolmap)",
-                       description=__doc__)
+    p = sub.add_parser("map", help="build the sparse SfM model (pycolmap): of posed images, or with --sfm of images "
+                                   "without poses", description=__doc__)
     p.add_argument("scene", type=Path, help="scene folder")
     p.add_argument("--out", type=Path, default=None,
                    help="write the mapped scene to this folder (images linked) instead of into SCENE")
+    p.add_argument("--sfm", choices=["incremental", "global"], default=None,
+                   help="no poses: map SCENE/images with pycolmap's incremental or global mapper, then split every "
+                        "--test-every-th registered image off as a test image")
+    p.add_argument("--test-every", type=int, default=8, help="with --sfm: every N-th registered image is a test "
+                                                             "image (default: 8)")
     from pixviz.data.sfm import MapConfig
 
     add_dataclass_args(p, MapConfig)
@@ -24,5 +30,18 @@ def run(args: argparse.Namespace) -> int:
     from pixviz.data import sfm
 
     conf = dataclass_from_args(sfm.MapConfig(), args)
-    sfm.main(conf, args.scene, out_dir=args.out)
+    if args.sfm is None:
+        sfm.main(conf, args.scene, out_dir=args.out)
+        return 0
+    from pixviz.data import reconstruct
+    from pixviz.util.errors import PixvizError
+
+    if conf.matcher == "poses":
+        raise PixvizError("--matcher poses needs poses; with --sfm use exhaustive (photos) or sequential (frames)")
+    if args.out is not None:
+        raise PixvizError("--out is not supported with --sfm: the model, database and split are written into SCENE")
+    reconstruct.main(reconstruct.SfmConfig(sfm=args.sfm, matcher=conf.matcher, overlap=conf.overlap,
+                                           max_image_size=conf.max_image_size, max_num_features=conf.max_num_features,
+                                           test_every=args.test_every, num_threads=conf.num_threads, seed=conf.seed),
+                     args.scene)
     return 0

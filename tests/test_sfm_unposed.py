@@ -1,0 +1,120 @@
+"""Mapping without poses: `pixviz frames` from a video, `pixviz map --sfm` with pycolmap, the split after mapping."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from pixviz.data.geometry import pose_error
+from pixviz.data.reconstruct import umeyama
+from pixviz.data.scene import load_scene
+
+from .helpers import TEMPLE, run_cli
+
+N_TEMPLE = 47  # the whole ring: 16 consecutive views registered only 7 (incremental) or 12 + 4 (global)
+
+
+@pytest.fixture(scope="module")
+def temple_unposed(tmp_path_factory):
+    """templeRing's images and nothing else (no poses, no intrinsics), mapped by `--sfm incremental` with
+    exhaustive matching (sequential matching, overlap 10, registered only 33: the ring does not close)."""
+    root = tmp_path_factory.mktemp("temple_unposed")
+    (root / "images").mkdir()
+    names = sorted(p.name for p in (TEMPLE / "images").iterdir())
+    assert len(names) == N_TEMPLE
+    for n in names:
+        shutil.copyfile(TEMPLE / "images" / n, root / "images" / n)
+    proc = run_cli("map", root, "--sfm", "incremental", "--test-every", "4", check=True)
+    return root, names, proc
+
+
+def test_temple_without_poses_maps_and_aligns_to_the_real_poses(temple_unposed):
+    root, names, proc = temple_unposed
+    assert "images registered" in proc.stdout
+    scene = load_scene(root)
+    registered = sorted(scene.names)
+    assert len(registered) >= N_TEMPLE - 2
+    # the split came after mapping: every 4th registered image is a test image, and makes no points
+    assert scene.test_names == registered[3::4] and not set(scene.test_names) & set(scene.train_names)
+    for name in scene.test_names:
+        assert len(scene.observations(name)[0]) == 0
+    assert scene.num_points3D > 1000 and scene.points["track_length"].min() >= 2
+    # camera centres against the real GT after a similarity (Umeyama)
+    gt = load_scene(TEMPLE)
+    est_c, gt_c = scene.centers(registered), gt.centers(registered)
+    s, R, t = umeyama(est_c, gt_c)
+    aligned = s * est_c @ R.T + t
+    extent = np.linalg.norm(gt_c.max(0) - gt_c.min(0))
+    pos_err = np.linalg.norm(aligned - gt_c, axis=1) / extent
+    assert np.median(pos_err) < 0.005, np.median(pos_err)  # measured 0.07% (exhaustive matching)
+    rot_err = []
+    for n in registered:
+        R_est = scene.pose(n).R @ R.T  # world_gt -> world_est -> camera
+        rot_err.append(np.degrees(np.arccos(np.clip((np.trace(R_est @ gt.pose(n).R.T) - 1) / 2, -1, 1))))
+    # measured 0.78 deg: mostly calibration, the GT's principal point (302, 247) is 18 and 7 px from the image
+    # centre SIMPLE_RADIAL assumes, 0.68 and 0.26 deg at f = 1520 px
+    assert np.median(rot_err) < 1.5, np.median(rot_err)
+    # its database has every image's features (the sift strategy's map reads the train images')
+    assert (root / "database.db").is_file()
+
+
+def test_a_mapped_scene_refuses_a_second_sfm_and_too_few_images_say_so(temple_unposed, tmp_path):
+    root, _names, _ = temple_unposed
+    proc = run_cli("map", root, "--sfm", "global")
+    assert proc.returncode == 2 and "has a model already" in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+    few = tmp_path / "few"
+    (few / "images").mkdir(parents=True)
+    for n in sorted(p.name for p in (TEMPLE / "images").iterdir())[:2]:
+        shutil.copyfile(TEMPLE / "images" / n, few / "images" / n)
+    proc = run_cli("map", few, "--sfm", "incremental")
+    assert proc.returncode == 2 and "at least 3 images, found 2" in proc.stderr and str(few / "images") in proc.stderr
+    assert not (few / "sparse").exists()
+
+
+def _write_video(path, frames_bgr, fps=10.0):
+    h, w = frames_bgr[0].shape[:2]
+    out = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), fps, (w, h))
+    assert out.isOpened()
+    for f in frames_bgr:
+        out.write(f)
+    out.release()
+
+
+@pytest.mark.slow
+def test_a_video_of_the_tiny_scene_goes_through_frames_map_train_localize(tiny_scene, tmp_path):
+    """A walk of the tiny scene as a video (one frame blurred on purpose) -> frames -> map --sfm (sequential
+    matching) -> train --config tiny -> localize: each step's files, and the blurred frame skipped."""
+    scene = load_scene(tiny_scene)
+    # the second train walk (10 frames, 1.2 m apart); the first registers no model at 320 x 240 (too few features
+    # on its views), so a sequential walk of it fails with the "no image registered" error
+    walk = sorted(scene.train_names)[10:20]
+    frames = [cv2.imread(str(scene.image_path(n))) for n in walk]
+    frames[7] = cv2.GaussianBlur(frames[7], (0, 0), 4.0)
+    video = tmp_path / "walk.avi"
+    _write_video(video, frames)
+    out = tmp_path / "scene"
+    proc = run_cli("frames", video, "--out", out, "--every", "1", check=True)
+    written = sorted(p.name for p in (out / "images").iterdir())
+    assert len(written) == 9 and "frame00007.jpg" not in written and "1 of 10 dropped as blurred" in proc.stdout
+    proc = run_cli("map", out, "--sfm", "incremental", "--matcher", "sequential", "--test-every", "3", check=True)
+    mapped = load_scene(out)
+    assert len(mapped.names) >= 8 and len(mapped.test_names) >= 2
+    ckpt = tmp_path / "tiny.pt"
+    run_cli("train", out, "--out", ckpt, "--config", "tiny", check=True, timeout=900)
+    run_cli("localize", out, ckpt, "--out", tmp_path / "res", check=True)
+    rows = [json.loads(line) for line in (tmp_path / "res" / "results.jsonl").read_text().splitlines()]
+    assert sorted(r["name"] for r in rows) == sorted(mapped.test_names)
+    # the sift strategy localizes the test frames against the map made without poses
+    sift = load_scene(out)
+    from pixviz.core.localizer import Localizer
+    from pixviz.core.pnp import PnPConfig
+    from pixviz.core.selection import SelectConfig
+
+    loc = Localizer(sift, model=None)
+    errs = [loc.localize(n, SelectConfig(strategy="sift"), PnPConfig()) for n in sift.test_names]
+    ok = [pose_error(r.pose, r.gt_pose)[0] for r in errs if r.ok]
+    assert len(ok) >= len(errs) - 1 and np.median(ok) < 0.05 * sift.extent()
