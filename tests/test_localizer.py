@@ -215,3 +215,30 @@ def test_cli_compare_json_has_a_row_per_strategy_and_the_paired_claims(tiny_scen
     assert json.dumps(claims[("pixselect", "dense")]) == json.dumps(expected)  # as JSON: NaN where undetermined
     table = run_cli("compare", tiny_scene, tiny_ckpt, "--sets", "pixselect,dense", check=True).stdout
     assert "pixselect vs dense: median t" in table and "high vs low" not in table  # only the pairs compared
+
+
+def test_cpu_forwards_follow_the_cores_other_processes_leave(tiny_scene, monkeypatch):
+    """Beside a busy core, two torch threads ran the default network 2.6x slower than one (README, the demo's
+    table): the localizer re-chooses the thread count from the ThreadTuner every THREADS_EVERY forwards."""
+    import torch
+
+    from pixviz.core import localizer as localizer_mod
+    from pixviz.core.network import build_model
+    from pixviz.data.scene import load_scene
+    from pixviz.util.cpu_threads import ThreadTuner
+
+    scene = load_scene(tiny_scene)
+    calls = []
+    monkeypatch.setattr(ThreadTuner, "choose", lambda self: calls.append(1) or 1)
+    set_to = []
+    monkeypatch.setattr(torch, "set_num_threads", lambda n: set_to.append(n))
+    monkeypatch.setattr(localizer_mod, "THREADS_EVERY", 3)
+    loc = localizer_mod.Localizer(scene, build_model("tiny", np.zeros(3), 1.0), device="cpu")
+    for name in scene.names[:8]:
+        loc.prediction(name)
+    loc.prediction(scene.names[0])  # cached: no forward, no choice
+    assert set_to == [1, 1, 1] and len(calls) == 3  # forwards 1, 4 and 7
+    untuned = localizer_mod.Localizer(scene, build_model("tiny", np.zeros(3), 1.0), device="cpu", tune_threads=False)
+    for name in scene.names[:4]:
+        untuned.prediction(name)
+    assert set_to == [1, 1, 1]

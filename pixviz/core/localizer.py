@@ -189,6 +189,7 @@ def localize_prediction(pred: Prediction, camera: pycolmap.Camera, sel: SelectCo
 
 
 _DEFAULT_SELECT = SelectConfig()
+THREADS_EVERY = 10
 
 
 class Localizer:
@@ -199,9 +200,11 @@ class Localizer:
         model: A loaded PixSelect network (see :func:`pixviz.core.checkpoint.load_checkpoint`).
         device: Torch device string.
         cache_size: How many images' network outputs to keep.
+        tune_threads: On the CPU, choose the torch threads from the cores other processes leave free (every
+            ``THREADS_EVERY`` forwards; see :meth:`_tune_threads`).
     """
 
-    def __init__(self, scene, model, *, device: str = "cpu", cache_size: int = 512) -> None:
+    def __init__(self, scene, model, *, device: str = "cpu", cache_size: int = 512, tune_threads: bool = True) -> None:
         self.scene = scene
         self.model = model
         self.device = device
@@ -210,6 +213,9 @@ class Localizer:
         self._sift = None
         self._sift_cache: LRUCache[tuple, dict] = LRUCache(cache_size)
         self._features: LRUCache[tuple, tuple] = LRUCache(cache_size)
+        # None: a ThreadTuner made on the first CPU forward; False: leave torch's thread count alone
+        self._tuner = None if tune_threads else False
+        self._forwards = 0
         self._candidates = None
 
     @property
@@ -230,8 +236,28 @@ class Localizer:
         """The network outputs for ``name`` (computed once, kept for the last ``cache_size`` images)."""
         from pixviz.core.inference import predict
 
-        return self._cache.get_or_compute(
-            name, lambda: predict(self.model, self.scene.load_rgb(name), device=self.device))
+        def compute() -> Prediction:
+            self._tune_threads()
+            return predict(self.model, self.scene.load_rgb(name), device=self.device)
+
+        return self._cache.get_or_compute(name, compute)
+
+    def _tune_threads(self) -> None:
+        """On the CPU, the torch threads follow the cores other processes leave free, re-chosen every
+        ``THREADS_EVERY`` forwards: the default network took 35 ms on 2 threads and 64 ms on 1 with the machine idle,
+        164 ms on 2 and 62 ms on 1 beside a 1-core busy loop (2 threads wait on the shared core)."""
+        if str(self.device) != "cpu" or self._tuner is False:
+            return
+        if self._tuner is None:
+            from pixviz.util.cpu_threads import ThreadTuner
+
+            self._tuner, self._forwards = ThreadTuner(), 0
+            self._tuner._mark()
+        if self._forwards % THREADS_EVERY == 1:  # the window since the last choice includes our own forwards
+            import torch
+
+            torch.set_num_threads(self._tuner.choose())
+        self._forwards += 1
 
     def ground_truth(self, name: str) -> QueryGT:
         if name not in self._gt:

@@ -42,8 +42,8 @@ from pixviz.train.precision import use_bf16
 from pixviz.train.presets import TrainConfig
 from pixviz.train.schedule import Stage, heatmap_learning_rate, learning_rate, stage_of
 from pixviz.train.step import Prefetcher, compute_losses
-from pixviz.train.threads import ThreadTuner
 from pixviz.util import progress
+from pixviz.util.cpu_threads import ThreadTuner
 from pixviz.util.errors import PixvizError
 
 _logger = logging.getLogger(__name__)

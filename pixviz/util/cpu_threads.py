@@ -1,4 +1,4 @@
-"""The torch thread count: the cores other processes leave free, re-checked while training."""
+"""The torch thread count: the cores other processes leave free, re-checked while training or localizing."""
 
 from __future__ import annotations
 
