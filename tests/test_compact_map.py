@@ -7,20 +7,21 @@ import pycolmap
 import pytest
 
 from pixviz.data import compact_map, sfm
-from pixviz.data.scene import build_reconstruction, load_scene
+from pixviz.data.scene import load_scene
 from pixviz.util.errors import PixvizError
 from pixviz.util.stopwatch import Stopwatch
 
 
 def _posed_with_database_keypoints(scene, keypoints=None):
     """The scene's train images, posed, with the keypoints of its database (or the given ones) as points2D."""
-    rec0 = sfm._train_reconstruction(scene)
-    cams = {cid: pycolmap.Camera(model=c.model.name, width=c.width, height=c.height, params=np.asarray(c.params))
-            for cid, c in rec0.cameras.items()}
-    images = [(i, img.name, img.camera_id, scene.pose(img.name)) for i, img in rec0.images.items()]
     if keypoints is None:
-        keypoints = compact_map.database_keypoints(scene.root / sfm.DATABASE_NAME)
-    return build_reconstruction(cams, images, keypoints=keypoints)
+        keypoints = sfm.database_keypoints(scene.root / sfm.DATABASE_NAME)
+    return sfm._train_reconstruction(scene, keypoints)
+
+
+def _verified_pairs(scene_dir) -> int:
+    with sfm.read_only_database(scene_dir / sfm.DATABASE_NAME) as con:
+        return con.execute("SELECT COUNT(*) FROM two_view_geometries WHERE rows > 0").fetchone()[0]
 
 
 def _points(rec):
@@ -47,7 +48,7 @@ def test_a_saved_map_attaches_to_the_same_points_tracks_and_colours(tiny_scene, 
 def test_keypoints_that_moved_are_not_attached(tiny_scene):
     scene = load_scene(tiny_scene)
     cmap = compact_map.from_reconstruction(scene.reconstruction, scene.fingerprint())
-    kps = compact_map.database_keypoints(scene.root / sfm.DATABASE_NAME)
+    kps = sfm.database_keypoints(scene.root / sfm.DATABASE_NAME)
     # A hair (0.01 px, a CPU's rounding): still the same keypoints.
     nudged = {i: k + 0.01 for i, k in kps.items()}
     assert compact_map.find_keypoints(cmap, nudged).all()
@@ -72,6 +73,7 @@ def test_mapping_with_the_prior_skips_matching_and_makes_the_same_map(tiny_scene
     out = tmp_path / "remapped"
     sfm.main(sfm.MapConfig(matcher="exhaustive"), tiny_scene, out_dir=out, clock=clock, prior=prior)
     assert "matching" not in clock.seconds and "triangulation" not in clock.seconds and "SIFT" in clock.seconds
+    assert _verified_pairs(out) == 0  # nothing matched: the database holds the features only
     again = load_scene(out)
     xyz, rgb, tracks, _ = _points(again.reconstruction)
     xyz0, rgb0, tracks0, _ = _points(scene.reconstruction)
@@ -88,6 +90,7 @@ def test_a_prior_of_other_images_is_not_used(tiny_scene, tmp_path, capsys):
     clock = Stopwatch()
     sfm.main(sfm.MapConfig(matcher="exhaustive"), tiny_scene, out_dir=tmp_path / "m", clock=clock, prior=prior)
     assert "matching" in clock.seconds and load_scene(tmp_path / "m").num_points3D > 100
+    assert _verified_pairs(tmp_path / "m") > 100  # matched (40 train images, exhaustively)
     assert "scene fingerprint differs" in capsys.readouterr().out
 
 
@@ -127,7 +130,7 @@ def test_the_shipped_default_map_fits_the_images_synth_renders(tmp_path):
     pycolmap.extract_features(db, tmp_path / "images", image_names=names, extraction_options=ext,
                               device=pycolmap.Device.cpu)
     ids = [scene.image(n).image_id for n in names]
-    found = compact_map.find_keypoints(cmap, compact_map.database_keypoints(db))
+    found = compact_map.find_keypoints(cmap, sfm.database_keypoints(db))
     mine = np.isin(cmap.track_image_T, ids)
     assert mine.sum() > 400  # hundreds of observations per image (763 in these three)
     assert found[mine].mean() >= compact_map.MIN_FOUND

@@ -251,8 +251,7 @@ class Localizer:
         if self._tuner is None:
             from pixviz.util.cpu_threads import ThreadTuner
 
-            self._tuner, self._forwards = ThreadTuner(), 0
-            self._tuner._mark()
+            self._tuner = ThreadTuner()  # its window starts now
         if self._forwards % THREADS_EVERY == 1:  # the window since the last choice includes our own forwards
             import torch
 

@@ -8,7 +8,6 @@ matches go to the same PnP backends as the learned strategies.
 
 from __future__ import annotations
 
-import contextlib
 import logging
 import sqlite3
 import time
@@ -20,7 +19,7 @@ import cv2
 import numpy as np
 import pycolmap
 
-from pixviz.data.sfm import DATABASE_NAME, MapConfig
+from pixviz.data.sfm import DATABASE_NAME, MapConfig, read_only_database
 from pixviz.util.errors import PixvizError
 
 _logger = logging.getLogger(__name__)
@@ -47,20 +46,6 @@ class SiftMap:
         return int(self.descriptors_MD.shape[0] * self.descriptors_MD.shape[1])
 
 
-@contextlib.contextmanager
-def _read_only(db_path: Path):
-    """COLMAP's database opened read-only. (``pycolmap.Database.open`` rewrites the file even to read it: a scene's
-    database changed content and time on every ``sift`` run.) ``immutable``: the database is in WAL mode, where a
-    plain read-only connection still leaves ``-wal``/``-shm`` files beside it; nothing writes it while we read."""
-    con = sqlite3.connect(f"{Path(db_path).resolve().as_uri()}?mode=ro&immutable=1", uri=True)
-    try:
-        yield con
-    except sqlite3.DatabaseError as e:
-        raise PixvizError(f"unreadable mapping database ({e})", path=db_path) from None
-    finally:
-        con.close()
-
-
 def _descriptors(con: sqlite3.Connection, image_id: int, db_path: Path) -> np.ndarray | None:
     """The image's SIFT descriptors, ``(rows, 128)`` uint8 as COLMAP stores them; None when it has none."""
     row = con.execute("SELECT rows, cols, data FROM descriptors WHERE image_id = ?", (int(image_id),)).fetchone()
@@ -83,7 +68,7 @@ def load_sift_map(scene) -> SiftMap:
     if not db_path.is_file():
         raise PixvizError("no mapping database (database.db): run `pixviz map` on the scene first", path=db_path)
     descs, pids = [], []
-    with _read_only(db_path) as con:
+    with read_only_database(db_path) as con:
         for name in scene.train_names:
             img = scene.image(name)
             idx = np.array([k for k, p in enumerate(img.points2D) if p.has_point3D()], dtype=np.int64)

@@ -17,7 +17,6 @@ are found, the file does not fit these images and the caller maps from scratch.
 from __future__ import annotations
 
 import os
-import sqlite3
 import zipfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -97,19 +96,6 @@ def load(path: Path) -> CompactMap:
             return CompactMap(scene_fingerprint=str(z["scene_fingerprint"]), **{k: z[k] for k in _ARRAYS})
     except (OSError, ValueError, KeyError, zipfile.BadZipFile) as e:
         raise PixvizError(f"unreadable compact map ({e})", path=path) from None
-
-
-def database_keypoints(db_path: Path) -> dict[int, np.ndarray]:
-    """Image id -> (N, 2) keypoint positions of a COLMAP database (read-only)."""
-    con = sqlite3.connect(f"{Path(db_path).resolve().as_uri()}?mode=ro", uri=True)
-    try:
-        out = {}
-        for image_id, rows, cols, data in con.execute("SELECT image_id, rows, cols, data FROM keypoints"):
-            kps = np.frombuffer(data, np.float32).reshape(rows, cols) if rows else np.zeros((0, 2), np.float32)
-            out[int(image_id)] = kps[:, :2].astype(np.float64)
-        return out
-    finally:
-        con.close()
 
 
 @dataclass

@@ -7,10 +7,12 @@ test images stay in the model with their poses and no observations.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import logging
 import os
 import shutil
+import sqlite3
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -90,13 +92,38 @@ def _pairs(scene: Scene, names: list[str], conf: MapConfig) -> list[tuple[str, s
     return sorted(pairs)
 
 
-def _train_reconstruction(scene: Scene) -> pycolmap.Reconstruction:
+def _train_reconstruction(scene: Scene, keypoints: dict[int, np.ndarray] | None = None) -> pycolmap.Reconstruction:
+    """The scene's train images, posed, with their cameras (and ``keypoints``, image id -> (N, 2), as points2D)."""
     rec = scene.reconstruction
     cams = {cid: pycolmap.Camera(model=c.model.name, width=c.width, height=c.height, params=np.asarray(c.params))
             for cid, c in rec.cameras.items()}
     images = [(scene.image(n).image_id, n, scene.image(n).camera_id, scene.pose(n)) for n in scene.train_names]
     used = {cam for _, _, cam, _ in images}
-    return build_reconstruction({k: v for k, v in cams.items() if k in used}, images)
+    return build_reconstruction({k: v for k, v in cams.items() if k in used}, images, keypoints=keypoints)
+
+
+@contextlib.contextmanager
+def read_only_database(db_path: Path):
+    """COLMAP's database opened read-only. (``pycolmap.Database.open`` rewrites the file even to read it: a scene's
+    database changed content and time on every ``sift`` run.) ``immutable``: the database is in WAL mode, where a
+    plain read-only connection still leaves ``-wal``/``-shm`` files beside it; nothing writes it while we read."""
+    con = sqlite3.connect(f"{Path(db_path).resolve().as_uri()}?mode=ro&immutable=1", uri=True)
+    try:
+        yield con
+    except sqlite3.DatabaseError as e:
+        raise PixvizError(f"unreadable mapping database ({e})", path=db_path) from None
+    finally:
+        con.close()
+
+
+def database_keypoints(db_path: Path) -> dict[int, np.ndarray]:
+    """Image id -> (N, 2) keypoint positions of a COLMAP database."""
+    out = {}
+    with read_only_database(db_path) as con:
+        for image_id, rows, cols, data in con.execute("SELECT image_id, rows, cols, data FROM keypoints"):
+            kps = np.frombuffer(data, np.float32).reshape(rows, cols) if rows else np.zeros((0, 2), np.float32)
+            out[int(image_id)] = kps[:, :2].astype(np.float64)
+    return out
 
 
 def _write_database(db_path: Path, rec: pycolmap.Reconstruction) -> None:
@@ -139,8 +166,8 @@ def build_map(scene: Scene, conf: MapConfig, work_dir: Path, *, clock: Stopwatch
     _write_database(db_path, rec)
     with stage(clock, "SIFT"):
         _extract(scene, conf, db_path)
-    tri = _from_prior(scene, rec, db_path, prior, clock) if prior is not None else None
-    n_filtered = 0
+    tri = _from_prior(scene, db_path, prior, clock) if prior is not None else None
+    from_prior, n_filtered = tri is not None, 0
     if tri is None:
         with stage(clock, "matching"):
             _match(scene, conf, db_path, work_dir)
@@ -156,7 +183,7 @@ def build_map(scene: Scene, conf: MapConfig, work_dir: Path, *, clock: Stopwatch
         mean_track_length=float(tri.compute_mean_track_length()) if tri.num_points3D() else 0.0,
         mean_reproj_error=float(tri.compute_mean_reprojection_error()) if tri.num_points3D() else 0.0,
         n_filtered=n_filtered,
-        from_prior=n_filtered == 0 and prior is not None and "matching" not in clock.seconds,
+        from_prior=from_prior,
         seconds={k: v for k, v in clock.seconds.items() if k in ("SIFT", "matching", "triangulation", "shipped map")},
     )
     return tri, report
@@ -208,18 +235,13 @@ def _triangulate(scene: Scene, conf: MapConfig, rec: pycolmap.Reconstruction, db
     return tri
 
 
-def _from_prior(scene: Scene, rec: pycolmap.Reconstruction, db_path: Path, prior: CompactMap,
-                clock: Stopwatch) -> pycolmap.Reconstruction | None:
+def _from_prior(scene: Scene, db_path: Path, prior: CompactMap, clock: Stopwatch) -> pycolmap.Reconstruction | None:
     """The posed train images with ``prior``'s points attached to the extracted keypoints; None if it does not fit."""
     if prior.scene_fingerprint != scene.fingerprint():
         print("map: the shipped map is of other images (scene fingerprint differs); matching instead")
         return None
     with stage(clock, "shipped map"):
-        kps = compact_map.database_keypoints(db_path)
-        cams = {cid: pycolmap.Camera(model=c.model.name, width=c.width, height=c.height, params=np.asarray(c.params))
-                for cid, c in rec.cameras.items()}
-        images = [(i, img.name, img.camera_id, scene.pose(img.name)) for i, img in rec.images.items()]
-        with_kps = build_reconstruction(cams, images, keypoints=kps)
+        with_kps = _train_reconstruction(scene, database_keypoints(db_path))
         fit = compact_map.attach(prior, with_kps)
     if not fit.ok:
         print(f"map: the shipped map does not fit these images ({100 * fit.found:.1f}% of its observations found "
