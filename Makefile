@@ -46,14 +46,19 @@ upgrade: $(STAMP)
 		exit 1; \
 	fi
 
+# Two pytest workers (pytest-xdist), a test file to each: the suite waits on browsers, servers and subprocesses
+# as much as it computes (one process used 1.15 of the 2 cores here: 15 min; two workers: see the README).
+TEST_WORKERS ?= 2
+TEST_ARGS := $(if $(filter-out 0 1,$(TEST_WORKERS)),-n $(TEST_WORKERS) --dist loadfile)
+
 test: $(STAMP)
 	$(BIN)/ruff check .
-	PIXVIZ_PROGRESS=0 $(BIN)/python -m pytest -q
+	PIXVIZ_PROGRESS=0 $(BIN)/python -m pytest -q $(TEST_ARGS)
 
 # The edit loop: the suite without the tests marked slow (the longest end-to-end checks).
 test-fast: $(STAMP)
 	$(BIN)/ruff check .
-	PIXVIZ_PROGRESS=0 $(BIN)/python -m pytest -q -m "not slow"
+	PIXVIZ_PROGRESS=0 $(BIN)/python -m pytest -q $(TEST_ARGS) -m "not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -18,7 +18,7 @@ from .helpers import run_cli
 def test_sigkill_during_training_then_resume(tiny_scene, tmp_path):
     ckpt = tmp_path / "tiny.ckpt"
     args = [sys.executable, "-m", "pixviz", "train", str(tiny_scene), "--out", str(ckpt), "--config", "tiny",
-            "--iters-3d", "150", "--iters-joint", "150", "--checkpoint-every", "10", "--num-threads", "1"]
+            "--iters-3d", "50", "--iters-joint", "50", "--checkpoint-every", "10", "--num-threads", "1"]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             env={**os.environ, "PIXVIZ_PROGRESS": "0"})
     try:
@@ -41,13 +41,13 @@ def test_sigkill_during_training_then_resume(tiny_scene, tmp_path):
         proc.wait()
     assert killed_at is not None, "training ended before it could be killed"
     left = read_checkpoint(ckpt)  # what the kill left loads
-    assert not left["finished"] and 30 <= left["iteration"] < 300
-    run_cli("train", tiny_scene, "--out", ckpt, "--config", "tiny", "--iters-3d", "150", "--iters-joint", "150",
+    assert not left["finished"] and 30 <= left["iteration"] < 100
+    run_cli("train", tiny_scene, "--out", ckpt, "--config", "tiny", "--iters-3d", "50", "--iters-joint", "50",
             "--resume", check=True)
     done = read_checkpoint(ckpt)
-    assert done["finished"] and done["iteration"] == 300
+    assert done["finished"] and done["iteration"] == 100
     its = [h["iteration"] for h in done["history"]]
-    assert its == sorted(its) and its[-1] <= 300  # the curve continues from where the kill left it
+    assert its == sorted(its) and its[-1] <= 100  # the curve continues from where the kill left it
 
 
 def _whole_results(out, names):

@@ -7,6 +7,7 @@ import shutil
 
 import cv2
 import numpy as np
+import pycolmap
 import pytest
 
 from pixviz.data.geometry import pose_error
@@ -15,16 +16,19 @@ from pixviz.data.scene import load_scene
 
 from .helpers import TEMPLE, run_cli
 
-N_TEMPLE = 47  # the whole ring: 16 consecutive views registered only 7 (incremental) or 12 + 4 (global)
+# Every other view of the ring (24 of 47; 28 s against 79 s for all 47, which the README's figures are of): the
+# whole ring, 15 deg apart. 16 consecutive views registered only 7 (incremental) or 12 + 4 (global).
+N_TEMPLE = 24
 
 
 @pytest.fixture(scope="module")
 def temple_unposed(tmp_path_factory):
-    """templeRing's images and nothing else (no poses, no intrinsics), mapped by `--sfm incremental` with
-    exhaustive matching (sequential matching, overlap 10, registered only 33: the ring does not close)."""
+    """templeRing's images (every other one) and nothing else (no poses, no intrinsics), mapped by `--sfm
+    incremental` with exhaustive matching (sequential matching, overlap 10, registered only 33 of 47: the ring does
+    not close)."""
     root = tmp_path_factory.mktemp("temple_unposed")
     (root / "images").mkdir()
-    names = sorted(p.name for p in (TEMPLE / "images").iterdir())
+    names = sorted(p.name for p in (TEMPLE / "images").iterdir())[::2]
     assert len(names) == N_TEMPLE
     for n in names:
         shutil.copyfile(TEMPLE / "images" / n, root / "images" / n)
@@ -37,7 +41,7 @@ def test_temple_without_poses_maps_and_aligns_to_the_real_poses(temple_unposed):
     assert "images registered" in proc.stdout
     scene = load_scene(root)
     registered = sorted(scene.names)
-    assert len(registered) >= N_TEMPLE - 2
+    assert len(registered) >= N_TEMPLE - 1
     # the split came after mapping: every 4th registered image is a test image, and makes no points
     assert scene.test_names == registered[3::4] and not set(scene.test_names) & set(scene.train_names)
     for name in scene.test_names:
@@ -50,7 +54,7 @@ def test_temple_without_poses_maps_and_aligns_to_the_real_poses(temple_unposed):
     aligned = s * est_c @ R.T + t
     extent = np.linalg.norm(gt_c.max(0) - gt_c.min(0))
     pos_err = np.linalg.norm(aligned - gt_c, axis=1) / extent
-    assert np.median(pos_err) < 0.005, np.median(pos_err)  # measured 0.07% (exhaustive matching)
+    assert np.median(pos_err) < 0.005, np.median(pos_err)  # measured 0.07% (all 47, exhaustive matching)
     rot_err = []
     for n in registered:
         R_est = scene.pose(n).R @ R.T  # world_gt -> world_est -> camera
@@ -104,7 +108,9 @@ def test_a_video_of_the_tiny_scene_goes_through_frames_map_train_localize(tiny_s
     mapped = load_scene(out)
     assert len(mapped.names) >= 8 and len(mapped.test_names) >= 2
     ckpt = tmp_path / "tiny.pt"
-    run_cli("train", out, "--out", ckpt, "--config", "tiny", check=True, timeout=900)
+    # the tiny config, shortened: the path is under test here, not the network's accuracy (test_training's)
+    run_cli("train", out, "--out", ckpt, "--config", "tiny", "--iters-3d", "30", "--iters-joint", "20", check=True,
+            timeout=900)
     run_cli("localize", out, ckpt, "--out", tmp_path / "res", check=True)
     rows = [json.loads(line) for line in (tmp_path / "res" / "results.jsonl").read_text().splitlines()]
     assert sorted(r["name"] for r in rows) == sorted(mapped.test_names)
@@ -118,3 +124,40 @@ def test_a_video_of_the_tiny_scene_goes_through_frames_map_train_localize(tiny_s
     errs = [loc.localize(n, SelectConfig(strategy="sift"), PnPConfig()) for n in sift.test_names]
     ok = [pose_error(r.pose, r.gt_pose)[0] for r in errs if r.ok]
     assert len(ok) >= len(errs) - 1 and np.median(ok) < 0.05 * sift.extent()
+
+
+def test_cameras_are_shared_by_size_and_exif_and_across_extraction_calls(tmp_path):
+    """One camera per (size, EXIF make/model/focal) group: photos of two phones get two, a video's frames one; a
+    group longer than one pycolmap call (8 images) still shares its camera."""
+    import sqlite3
+
+    from PIL import Image
+
+    from pixviz.data.reconstruct import _extract, camera_groups
+
+    def save(name, size=(64, 48), model=None, focal=None):
+        exif = Image.Exif()
+        if model:
+            exif[272] = model
+            exif.get_ifd(0x8769)[37386] = focal
+        Image.new("RGB", size, (90, 90, 90)).save(tmp_path / name, exif=exif)
+
+    save("a1.jpg", model="Pixel 7", focal=6.8)
+    save("a2.jpg", model="Pixel 7", focal=6.8)
+    save("b1.jpg", model="iPhone 13", focal=5.1)
+    save("a_zoomed.jpg", model="Pixel 7", focal=20.0)
+    save("frame.jpg")
+    save("other_size.jpg", size=(48, 64))
+    groups = camera_groups(tmp_path, sorted(p.name for p in tmp_path.iterdir()))
+    assert sorted(map(sorted, groups)) == [["a1.jpg", "a2.jpg"], ["a_zoomed.jpg"], ["b1.jpg"], ["frame.jpg"],
+                                           ["other_size.jpg"]]
+    names = sorted(p.name for p in (TEMPLE / "images").iterdir())[:11]
+    assert camera_groups(TEMPLE / "images", names) == [names]
+    ext = pycolmap.FeatureExtractionOptions()
+    ext.num_threads, ext.sift.max_num_features = 2, 500
+    db = tmp_path / "database.db"
+    _extract(db, TEMPLE / "images", [names[:10], names[10:]], ext)
+    con = sqlite3.connect(db)
+    cams = dict(con.execute("SELECT name, camera_id FROM images").fetchall())
+    con.close()
+    assert len(cams) == 11 and len({cams[n] for n in names[:10]}) == 1 and cams[names[10]] != cams[names[0]]

@@ -6,9 +6,11 @@ import argparse
 import json
 from pathlib import Path
 
+HELP = "measure the performance figures in one run"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("bench", help="measure the performance figures in one run", description=__doc__)
+    p = sub.add_parser("bench", help=HELP, description=__doc__)
     p.add_argument("--scene", type=Path, default=None, help="scene for the localization figures")
     p.add_argument("--ckpt", type=Path, default=None, help="checkpoint for the localization figures")
     p.add_argument("--device", default="auto")

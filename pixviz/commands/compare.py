@@ -8,11 +8,13 @@ from pathlib import Path
 
 from pixviz.commands.localize import add_localization_args, localization_config
 
+HELP = "compare selection strategies on one scene"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     from pixviz.runs.comparison import DEFAULT_SETS
 
-    p = sub.add_parser("compare", help="compare selection strategies on one scene", description=__doc__)
+    p = sub.add_parser("compare", help=HELP, description=__doc__)
     p.add_argument("scene", type=Path)
     p.add_argument("ckpt", type=Path)
     p.add_argument("--sets", default=None, help=f"comma-separated strategies (default: {DEFAULT_SETS})")

@@ -5,9 +5,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+HELP = "the embedded default end to end"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("demo", help="the embedded default end to end", description=__doc__)
+    p = sub.add_parser("demo", help=HELP, description=__doc__)
     p.add_argument("--preset", choices=["default", "tiny"], default="default",
                    help="synthetic scene preset (default: default; tiny is for a quick look)")
     p.add_argument("--no-serve", action="store_true", help="do everything but start the viewer")

@@ -6,9 +6,11 @@ import argparse
 import json
 from pathlib import Path
 
+HELP = "evaluate a results folder"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("eval", help="evaluate a results folder", description=__doc__)
+    p = sub.add_parser("eval", help=HELP, description=__doc__)
     p.add_argument("results", type=Path, help="results folder (or its results.jsonl)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)

@@ -8,11 +8,13 @@ from pathlib import Path
 
 from pixviz.util.cliargs import add_dataclass_args, dataclass_from_args
 
+HELP = "frames from a video into SCENE/images (blurred ones skipped)"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     from pixviz.data.video import FramesConfig
 
-    p = sub.add_parser("frames", help="frames from a video into SCENE/images (blurred ones skipped)",
+    p = sub.add_parser("frames", help=HELP,
                        description=__doc__)
     p.add_argument("video", type=Path)
     p.add_argument("--out", type=Path, required=True, help="scene folder (its images/ must be absent or empty)")

@@ -6,9 +6,11 @@ import argparse
 import json
 from pathlib import Path
 
+HELP = "summarize a scene folder"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("info", help="summarize a scene folder", description=__doc__)
+    p = sub.add_parser("info", help=HELP, description=__doc__)
     p.add_argument("scene", type=Path, help="scene folder")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(func=run)

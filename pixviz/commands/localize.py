@@ -31,9 +31,11 @@ def localization_config(args: argparse.Namespace):
     return LocalizeConfig(select=dataclass_from_args(SelectConfig(), args), pnp=dataclass_from_args(PnPConfig(), args),
                           device=args.device)
 
+HELP = "localize the test split with a checkpoint"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("localize", help="localize the test split with a checkpoint", description=__doc__)
+    p = sub.add_parser("localize", help=HELP, description=__doc__)
     p.add_argument("scene", type=Path)
     p.add_argument("ckpt", type=Path)
     p.add_argument("--out", type=Path, required=True, help="results folder")

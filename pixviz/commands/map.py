@@ -8,10 +8,11 @@ from pathlib import Path
 
 from pixviz.util.cliargs import add_dataclass_args, dataclass_from_args
 
+HELP = "build the sparse SfM model (pycolmap): of posed images, or with --sfm of images without poses"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("map", help="build the sparse SfM model (pycolmap): of posed images, or with --sfm of images "
-                                   "without poses", description=__doc__)
+    p = sub.add_parser("map", help=HELP, description=__doc__)
     p.add_argument("scene", type=Path, help="scene folder")
     p.add_argument("--out", type=Path, default=None,
                    help="write the mapped scene to this folder (images linked) instead of into SCENE")

@@ -14,13 +14,15 @@ from pathlib import Path
 
 from pixviz.commands.localize import add_localization_args, localization_config
 
+HELP = "write a Rerun recording of a localization run"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     from pixviz.core.selection import STRATEGIES
     from pixviz.rerun_log.blueprints import LAYOUTS
     from pixviz.rerun_log.static_scene import DEFAULT_MAX_POINTS
 
-    p = sub.add_parser("record", help="write a Rerun recording of a localization run", description=__doc__)
+    p = sub.add_parser("record", help=HELP, description=__doc__)
     p.add_argument("scene", type=Path)
     p.add_argument("ckpt", type=Path)
     p.add_argument("-o", "--out", type=Path, required=True, help="the .rrd file to write")

@@ -15,11 +15,13 @@ from pathlib import Path
 
 from pixviz.util.cliargs import add_dataclass_args, dataclass_from_args
 
+HELP = "generate the embedded synthetic scene (rendered, then mapped)"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     from pixviz.synth.config import PRESETS, SynthConfig
 
-    p = sub.add_parser("synth", help="generate the embedded synthetic scene (rendered, then mapped)",
+    p = sub.add_parser("synth", help=HELP,
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("out", type=Path, help="output scene folder (absent or empty, unless --overwrite)")
     p.add_argument("--preset", choices=list(PRESETS), default="default",

@@ -15,6 +15,8 @@ from pathlib import Path
 
 from pixviz.util.cliargs import add_dataclass_args, dataclass_from_args
 
+HELP = "train the network (two stages: L_3D, then L_sim + L_rep + L_3D)"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     from pixviz.train.presets import TRAIN_PRESETS, TrainConfig
@@ -24,7 +26,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     for name, pre in TRAIN_PRESETS.items():
         changed = [f"{k.replace('_', '-')}={v}" for k, v in vars(pre).items() if v != getattr(base, k)]
         diffs.append(f"  {name}: " + (", ".join(changed) if changed else "the defaults shown"))
-    p = sub.add_parser("train", help="train the network (two stages: L_3D, then L_sim + L_rep + L_3D)",
+    p = sub.add_parser("train", help=HELP,
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter,
                        epilog="presets (--config) differ from the defaults shown in:\n" + "\n".join(diffs))
     p.add_argument("scene", type=Path, help="scene folder (mapped: train images need SfM observations)")

@@ -13,11 +13,13 @@ from pathlib import Path
 
 from pixviz.util.errors import PixvizError
 
+HELP = "the interactive debugger (Viser)"
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     from pixviz.commands.localize import add_localization_args
 
-    p = sub.add_parser("view", help="the interactive debugger (Viser)", description=__doc__)
+    p = sub.add_parser("view", help=HELP, description=__doc__)
     p.add_argument("scene", type=Path, nargs="?", help="scene folder (default: the embedded synthetic scene)")
     p.add_argument("ckpt", type=Path, nargs="?", help="checkpoint (default: none, sift only; with no SCENE: the "
                                                       "default scene's)")

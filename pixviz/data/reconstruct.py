@@ -12,7 +12,10 @@ images only. Writes ``sparse/0/``, ``database.db``, ``train.txt``, ``test.txt``;
 
 from __future__ import annotations
 
+import itertools
+import os
 import shutil
+import sqlite3
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -61,14 +64,52 @@ def list_images(image_dir: Path) -> list[str]:
                   if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
-def _camera_mode(image_dir: Path, names: list[str]) -> pycolmap.CameraMode:
+# The EXIF tags that say which camera took a photo: Make, Model (IFD0) and FocalLength, FocalLengthIn35mmFilm (Exif IFD).
+_EXIF_CAMERA = ((0, 271), (0, 272), (0x8769, 37386), (0x8769, 41989))
+
+
+def _camera_key(path: Path) -> tuple:
+    """What decides a shared camera: the image size and its EXIF camera (None where it has none: video frames)."""
     from PIL import Image
 
-    sizes = set()
+    with Image.open(path) as im:
+        exif = im.getexif()
+        tags = tuple((exif.get_ifd(ifd) if ifd else exif).get(tag) for ifd, tag in _EXIF_CAMERA)
+        return (im.size, *(str(t) if t is not None else None for t in tags))
+
+
+def camera_groups(image_dir: Path, names: list[str]) -> list[list[str]]:
+    """Images that share one camera: the same size and the same EXIF camera (make, model, focal length); a
+    video's frames (one size, no EXIF) are one group, Internet photos mostly one each. In first-name order."""
+    groups: dict[tuple, list[str]] = {}
     for n in names:
-        with Image.open(image_dir / n) as im:
-            sizes.add(im.size)
-    return pycolmap.CameraMode.SINGLE if len(sizes) == 1 else pycolmap.CameraMode.PER_IMAGE
+        groups.setdefault(_camera_key(image_dir / n), []).append(n)
+    return list(groups.values())
+
+
+def _extract(db: Path, image_dir: Path, groups: list[list[str]], ext: pycolmap.FeatureExtractionOptions) -> None:
+    """SIFT into ``db``, a few images per pycolmap call for a progress bar with counts; a group's first call makes
+    its camera, the rest of the group reuses it (``existing_camera_id``)."""
+    chunk = 8
+    with progress.bar(total=sum(map(len, groups)), desc="map: SIFT", unit="img") as pbar:
+        for group in groups:
+            reader = pycolmap.ImageReaderOptions()
+            for i in range(0, len(group), chunk):
+                pycolmap.extract_features(db, image_dir, image_names=group[i : i + chunk],
+                                          camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
+                                          extraction_options=ext, device=pycolmap.Device.cpu)
+                if i == 0:
+                    reader.existing_camera_id = _camera_id(db, group[0])
+                pbar.update(len(group[i : i + chunk]))
+
+
+def _camera_id(db: Path, name: str) -> int:
+    # a plain connection: the database was just written (sfm.read_only_database is for a finished scene's)
+    con = sqlite3.connect(db)
+    try:
+        return int(con.execute("SELECT camera_id FROM images WHERE name = ?", (name,)).fetchone()[0])
+    finally:
+        con.close()
 
 
 def _check(scene_dir: Path) -> tuple[Path, list[str]]:
@@ -89,27 +130,22 @@ def _check(scene_dir: Path) -> tuple[Path, list[str]]:
 def reconstruct(conf: SfmConfig, image_dir: Path, names: list[str], work: Path, clock: Stopwatch
                 ) -> pycolmap.Reconstruction:
     """SIFT, matching and mapping in ``work`` (which keeps ``database.db``); the largest model."""
+    from pixviz.data.sfm import match_pairs, sequential_pairs
+
     pycolmap.logging.minloglevel = 2
     db = work / "database.db"
     ext = pycolmap.FeatureExtractionOptions()
     ext.max_image_size, ext.sift.max_num_features = conf.max_image_size, conf.max_num_features
     if conf.num_threads > 0:
         ext.num_threads = conf.num_threads
-    with stage(clock, "SIFT"), progress.bar(total=len(names), desc="map: SIFT", unit="img") as pbar:
-        # one call: a shared camera (CameraMode.SINGLE) is shared within one extraction only
-        pycolmap.extract_features(db, image_dir, image_names=names, camera_mode=_camera_mode(image_dir, names),
-                                  extraction_options=ext, device=pycolmap.Device.cpu)
-        pbar.update(len(names))
-    verify = pycolmap.TwoViewGeometryOptions()
-    verify.ransac.random_seed = conf.seed
-    with stage(clock, "matching"), progress.bar(total=1, desc=f"map: match ({conf.matcher})", unit="step") as pbar:
-        if conf.matcher == "sequential":
-            po = pycolmap.SequentialPairingOptions()
-            po.overlap = conf.overlap
-            pycolmap.match_sequential(db, pairing_options=po, verification_options=verify, device=pycolmap.Device.cpu)
-        else:
-            pycolmap.match_exhaustive(db, verification_options=verify, device=pycolmap.Device.cpu)
-        pbar.update(1)
+    with stage(clock, "SIFT"):
+        _extract(db, image_dir, camera_groups(image_dir, names), ext)
+    # COLMAP's sequential matcher's pairs (quadratic overlap on, no loop detection), or every pair
+    pairs = (sequential_pairs(names, conf.overlap, quadratic=True) if conf.matcher == "sequential"
+             else list(itertools.combinations(names, 2)))
+    with stage(clock, "matching"):
+        match_pairs(db, pairs, work, num_threads=conf.num_threads if conf.num_threads > 0 else (os.cpu_count() or 1),
+                    seed=conf.seed, desc=f"map: match ({conf.matcher})")
     out = work / "models"
     out.mkdir()
     with stage(clock, f"{conf.sfm} mapping"), progress.bar(total=len(names), desc=f"map: {conf.sfm} SfM",

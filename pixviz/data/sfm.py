@@ -77,7 +77,7 @@ def _pairs(scene: Scene, names: list[str], conf: MapConfig) -> list[tuple[str, s
     if conf.matcher == "exhaustive":
         return list(itertools.combinations(names, 2))
     if conf.matcher == "sequential":
-        return [(a, b) for i, a in enumerate(names) for b in names[i + 1 : i + 1 + conf.overlap]]
+        return sequential_pairs(names, conf.overlap)
     centers = scene.centers(names)
     dirs = np.array([scene.pose(n).R[2] for n in names])
     dist = np.linalg.norm(centers[:, None] - centers[None], axis=2)
@@ -204,14 +204,30 @@ def _extract(scene: Scene, conf: MapConfig, db_path: Path) -> None:
 
 
 def _match(scene: Scene, conf: MapConfig, db_path: Path, work_dir: Path) -> None:
-    pairs = _pairs(scene, scene.train_names, conf)
+    match_pairs(db_path, _pairs(scene, scene.train_names, conf), work_dir, num_threads=_threads(conf), seed=conf.seed,
+                desc=f"map: match ({conf.matcher})")
+
+
+def sequential_pairs(names: list[str], overlap: int, *, quadratic: bool = False) -> list[tuple[str, str]]:
+    """Each image with the next ``overlap`` by order; ``quadratic`` adds the ``i + 2**k`` th (k < overlap), as
+    COLMAP's sequential matcher does by default, so that a video's distant frames are tried too."""
+    pairs = {(i, j) for i in range(len(names)) for j in range(i + 1, min(i + 1 + overlap, len(names)))}
+    if quadratic:
+        pairs |= {(i, i + 2**k) for i in range(len(names)) for k in range(overlap) if i + 2**k < len(names)}
+    return [(names[i], names[j]) for i, j in sorted(pairs)]
+
+
+def match_pairs(db_path: Path, pairs: list[tuple[str, str]], work_dir: Path, *, num_threads: int, seed: int,
+                desc: str) -> None:
+    """Match and verify ``pairs`` (image names in the database), in chunks of 200 for a progress bar with counts:
+    one pycolmap call for all pairs took as long (81 vs 85 s on the default scene)."""
     mo = pycolmap.FeatureMatchingOptions()
-    mo.num_threads = _threads(conf)
+    mo.num_threads = num_threads
     verify = pycolmap.TwoViewGeometryOptions()
-    verify.ransac.random_seed = conf.seed
+    verify.ransac.random_seed = seed
     pairs_file = work_dir / "pairs.txt"
-    chunk = 200  # one call per chunk only for the progress bar: one call for all pairs took as long (81 vs 85 s)
-    with progress.bar(total=len(pairs), desc=f"map: match ({conf.matcher})", unit="pair") as pbar:
+    chunk = 200
+    with progress.bar(total=len(pairs), desc=desc, unit="pair") as pbar:
         for i in range(0, len(pairs), chunk):
             pairs_file.write_text("".join(f"{a} {b}\n" for a, b in pairs[i : i + chunk]))
             po = pycolmap.ImportedPairingOptions()
