@@ -29,3 +29,16 @@ def tiny_ckpt(tiny_scene: Path, tmp_path_factory: pytest.TempPathFactory) -> Pat
     model = build_model("tiny", np.zeros(3), 1.0)
     fingerprint = load_scene(tiny_scene).fingerprint()
     return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, scene_fingerprint=fingerprint)
+
+
+# The costliest test files first (their pytest durations summed, two workers, this machine): pytest-xdist hands
+# out whole files (--dist loadfile) in collection order, so the long ones start early and the short ones fill in at
+# the end; in alphabetical order the longest (test_rerun, test_sfm_unposed) came last and one worker ran on alone.
+COSTLIEST_FIRST = ["test_rerun.py", "test_sfm_unposed.py", "test_distortion.py", "test_training.py",
+                   "test_compact_map.py", "test_localizer.py", "test_real_data.py", "test_cli_end_to_end.py",
+                   "test_interrupt.py", "test_viewer.py", "test_sift.py", "test_mapping.py", "test_synth.py"]
+
+
+def pytest_collection_modifyitems(session, config, items):
+    rank = {name: i for i, name in enumerate(COSTLIEST_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: a file's tests keep their order

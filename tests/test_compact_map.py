@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pycolmap
 import pytest
@@ -85,12 +87,19 @@ def test_mapping_with_the_prior_skips_matching_and_makes_the_same_map(tiny_scene
 
 
 def test_a_prior_of_other_images_is_not_used(tiny_scene, tmp_path, capsys):
-    scene = load_scene(tiny_scene)
+    # the tiny scene's first 8 train images (28 pairs; all 40 made 780 and took 19-52 s)
+    src = tmp_path / "src"
+    (src / "sparse").mkdir(parents=True)
+    shutil.copytree(tiny_scene / "sparse" / "0", src / "sparse" / "0")
+    (src / "images").symlink_to(tiny_scene / "images", target_is_directory=True)
+    (src / "train.txt").write_text("\n".join(load_scene(tiny_scene).train_names[:8]) + "\n")
+    shutil.copyfile(tiny_scene / "test.txt", src / "test.txt")
+    scene = load_scene(src)
     prior = compact_map.from_reconstruction(scene.reconstruction, "0123456789abcdef")
     clock = Stopwatch()
-    sfm.main(sfm.MapConfig(matcher="exhaustive"), tiny_scene, out_dir=tmp_path / "m", clock=clock, prior=prior)
-    assert "matching" in clock.seconds and load_scene(tmp_path / "m").num_points3D > 100
-    assert _verified_pairs(tmp_path / "m") > 100  # matched (40 train images, exhaustively)
+    sfm.main(sfm.MapConfig(matcher="exhaustive"), src, out_dir=tmp_path / "m", clock=clock, prior=prior)
+    assert "matching" in clock.seconds and load_scene(tmp_path / "m").num_points3D > 30  # 63 measured
+    assert _verified_pairs(tmp_path / "m") > 10  # matched (8 train images, exhaustively)
     assert "scene fingerprint differs" in capsys.readouterr().out
 
 

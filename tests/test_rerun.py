@@ -390,24 +390,6 @@ def _assert_group_gone(pgid: int) -> None:
 
 @pytest.mark.slow
 @pytest.mark.timeout(600)
-def test_web_viewer_draws_the_scene_in_chromium(small_scene, tmp_path):
-    """A recording served from 127.0.0.1 (what ``pixviz record --serve`` does) is drawn in a real browser."""
-    browser_api = require_chromium()
-    from pixviz.rerun_log.serve import WebViewer
-
-    loc = OracleLocalizer(small_scene)
-    path = tmp_path / "one.rrd"
-    record_run(path, small_scene, loc, small_scene.test_names[:1], SEL, PnPConfig(), layout="inspect",
-               max_points=300)
-    with WebViewer([path]) as viewer:
-        pgid = os.getpgid(viewer.proc.pid)
-        ok, why = _wait_until_drawn(browser_api, viewer.url, tmp_path / "file.png")
-    assert ok, f"the 3D view was not drawn: {why} (screenshot {tmp_path / 'file.png'})"
-    _assert_group_gone(pgid)
-
-
-@pytest.mark.slow
-@pytest.mark.timeout(600)
 def test_live_stream_is_drawn_in_chromium(small_scene, tmp_path):
     """Streaming into a live web viewer (what ``pixviz view --rerun`` does) reaches a real browser."""
     browser_api = require_chromium()
@@ -474,10 +456,21 @@ def _image_shown(png: bytes, images: list[np.ndarray]) -> tuple[int, float]:
 
 def _playing(png: bytes, at=PLAY_BUTTON) -> bool:
     """The time panel's play button at ``at`` is lit (blue): playing, or following the stream."""
+    px = _button(png, at)
+    return bool(((px[:, 2] > 180) & (px[:, 0] < 120)).mean() > 0.3)
+
+
+def _button(png: bytes, at) -> np.ndarray:
     img = _rgb(png)
     H, W = img.shape[:2]
-    px = img[int(at[1] * H) - 6: int(at[1] * H) + 6, int(at[0] * W) - 6: int(at[0] * W) + 6].reshape(-1, 3)
-    return bool(((px[:, 2] > 180) & (px[:, 0] < 120)).mean() > 0.3)
+    return img[int(at[1] * H) - 6: int(at[1] * H) + 6, int(at[0] * W) - 6: int(at[0] * W) + 6].reshape(-1, 3)
+
+
+def _time_controls(png: bytes, at=PLAY_BUTTON) -> bool:
+    """The play button is drawn at ``at``: lit (playing / following), or its dark icon on the light panel (paused)."""
+    px = _button(png, at)
+    grey = px.mean(1)
+    return _playing(png, at) or bool((grey > 200).mean() > 0.4 and (grey < 120).mean() > 0.05)
 
 
 def _until(page, check, timeout: float):
@@ -490,17 +483,24 @@ def _until(page, check, timeout: float):
         time.sleep(2)
 
 
+def _go_to_step(page, step: int) -> None:
+    """Type ``step`` into the expanded time panel's time field, as a user would."""
+    page.mouse.dblclick(TIME_FIELD[0] * 1280, TIME_FIELD[1] * 800)
+    page.keyboard.press("Control+A")
+    page.keyboard.type(str(step))
+    page.keyboard.press("Enter")
+
+
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-@pytest.mark.skipif(not os.environ.get("PIXVIZ_DEMO_BROWSER"),
-                    reason="opt-in (PIXVIZ_DEMO_BROWSER=1): flaky, it reads pixels at fixed positions; of 3 runs on "
-                           "the idle 2-core machine one passed (70 s) and two waited past 400 s for the lit play "
-                           "button; the cause is checked in every run by "
-                           "test_recording_chunks_few_and_each_on_its_timeline")
 def test_demo_sized_recording_shows_the_first_query_in_chromium(tmp_path):
-    """The demo's recording size (100 queries x 2 strategies, a training curve, the inspect layout), served as
-    ``pixviz record --serve`` serves it: the queries arrive (not only the static scene), the time panel is
-    expanded, and setting its time to the first query draws that query's image, with the error plot drawn."""
+    """The demo's recording size (100 queries x 2 strategies, a training curve, the inspect layout), served from a
+    file as ``pixviz record --serve`` serves it: the queries arrive (not only the static scene), the time panel is
+    expanded, typing a query's step into its time field draws that query's image (the first, then the last), the
+    error plot is drawn and the 3D view follows the query.
+
+    Each wait is for a state, not a moment: the play button lit while the stream is followed was the first
+    check, and was missed when the stream ended between two screenshots (2 of 3 runs once waited 400 s)."""
     sync_api, chromium = require_chromium()
     from pixviz.rerun_log.serve import WebViewer
     from pixviz.viewer.oracle import OracleLocalizer as WallOracle
@@ -524,34 +524,37 @@ def test_demo_sized_recording_shows_the_first_query_in_chromium(tmp_path):
             try:
                 page = browser.new_page(viewport={"width": 1280, "height": 800})
                 page.goto(viewer.url, wait_until="load", timeout=120_000)
-                # the time panel shows up with the first data on the query timeline, following the stream
-                png = _until(page, lambda png: _playing(png) or _playing(png, COLLAPSED_PLAY_BUTTON), timeout=600)
-                (shots / "time_panel.png").write_bytes(png)
-                assert _playing(png), f"the time panel is not expanded (no play button above the streams), {shots}"
-                # the stream is followed to its end: the last query's image is drawn once everything arrived
-                png = _until(page, lambda png: _image_shown(png, images)[0] == last, timeout=600)
+                # the queries arrive: some query's image is drawn, with the time controls above the streams
+                png = _until(page, lambda png: _image_shown(png, images)[0] >= 0 and _time_controls(png), 600)
                 (shots / "loaded.png").write_bytes(png)
-                assert _image_shown(png, images)[0] == last, f"no query drawn: {_image_shown(png, images)} ({shots})"
+                assert _image_shown(png, images)[0] >= 0, f"no query drawn: {_image_shown(png, images)} ({shots})"
+                assert _time_controls(png), f"the time panel is not expanded (no play button above the streams), " \
+                                            f"collapsed: {_time_controls(png, COLLAPSED_PLAY_BUTTON)} ({shots})"
                 if _playing(png):
                     page.mouse.click(PLAY_BUTTON[0] * 1280, PLAY_BUTTON[1] * 800)  # pause, as a user would
                     png = _until(page, lambda png: not _playing(png), timeout=60)
                 assert not _playing(png)
-                # the expanded time panel's time field: type the first query's step
-                page.mouse.dblclick(TIME_FIELD[0] * 1280, TIME_FIELD[1] * 800)
-                page.keyboard.press("Control+A")
-                page.keyboard.type("0")
-                page.keyboard.press("Enter")
-                png = _until(page, lambda png: _image_shown(png, images)[0] == first, timeout=120)
-                (shots / "first.png").write_bytes(png)
+                steps = {}
+                for step, index in (("first", first), ("last", last)):
+                    _go_to_step(page, 0 if step == "first" else len(names) - 1)
+                    png = _until(page, lambda png, i=index: _image_shown(png, images)[0] == i, timeout=120)
+                    (shots / f"{step}.png").write_bytes(png)
+                    steps[step] = png
                 if os.environ.get("PIXVIZ_KEEP_SCREENSHOT"):
                     shutil.copy(shots / "first.png", os.environ["PIXVIZ_KEEP_SCREENSHOT"] + ".demo_sized.png")
             finally:
                 browser.close()
-    shown, corr = _image_shown(png, images)
-    assert shown == first, f"the first query's image is not drawn: best match {shown} ({corr:.2f}), {shots}"
-    plot = _region(_rgb(png), T_ERR_PLOT_BOX)
+    for step, index in (("first", first), ("last", last)):
+        shown, corr = _image_shown(steps[step], images)
+        assert shown == index, f"the {step} query's image is not drawn: best match {shown} ({corr:.2f}), {shots}"
+    plot = _region(_rgb(steps["first"]), T_ERR_PLOT_BOX)
     red = int((np.abs(plot - np.array(SLOT_LINE_COLORS["A"])).sum(-1) < 60).sum())
     assert red >= 30, f"the translation error plot is not drawn ({red} red pixels above its legend), {shots}"
+    # the 3D view draws each query's cameras: it changes from the first query to the last (5% of its pixels
+    # measured; the static scene alone would not change at all)
+    views = [_region(_rgb(steps[k]), (0.0, 0.08, 0.58, 0.62)) for k in ("first", "last")]
+    changed = float((np.abs(views[0] - views[1]).sum(-1) > 60).mean())
+    assert changed > 0.01, f"the 3D view does not change between queries ({changed:.2%} of its pixels), {shots}"
 
 
 # --- the synthetic scene (z up, GT depth) ------------------------------------------------------------------------

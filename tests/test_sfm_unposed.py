@@ -89,24 +89,27 @@ def _write_video(path, frames_bgr, fps=10.0):
 
 
 @pytest.mark.slow
-def test_a_video_of_the_tiny_scene_goes_through_frames_map_train_localize(tiny_scene, tmp_path):
-    """A walk of the tiny scene as a video (one frame blurred on purpose) -> frames -> map --sfm (sequential
-    matching) -> train --config tiny -> localize: each step's files, and the blurred frame skipped."""
-    scene = load_scene(tiny_scene)
-    # the second train walk (10 frames, 1.2 m apart); the first registers no model at 320 x 240 (too few features
-    # on its views), so a sequential walk of it fails with the "no image registered" error
-    walk = sorted(scene.train_names)[10:20]
-    frames = [cv2.imread(str(scene.image_path(n))) for n in walk]
-    frames[7] = cv2.GaussianBlur(frames[7], (0, 0), 4.0)
+def test_a_video_of_the_default_scenes_test_walk_goes_through_frames_map_train_localize(tmp_path):
+    """The default synthetic scene's first test walk (25 frames, 0.8 m apart, 640 x 480; one frame blurred on
+    purpose) rendered as `pixviz synth` renders it and written as a video -> frames -> map --sfm (sequential
+    matching) -> train --config tiny -> localize, and the sift strategy on the map made without poses."""
+    from pixviz.synth.config import preset
+    from pixviz.synth.generate import FrameRenderer
+
+    frames = FrameRenderer(preset("default"))
+    walk = [i for i, (_name, _pose, split) in enumerate(frames.items) if split == "test"][:25]
+    bgr = [np.ascontiguousarray(frames.render(i)[0].rgb[:, :, ::-1]) for i in walk]
+    bgr[7] = cv2.GaussianBlur(bgr[7], (0, 0), 4.0)
     video = tmp_path / "walk.avi"
-    _write_video(video, frames)
+    _write_video(video, bgr)
     out = tmp_path / "scene"
     proc = run_cli("frames", video, "--out", out, "--every", "1", check=True)
     written = sorted(p.name for p in (out / "images").iterdir())
-    assert len(written) == 9 and "frame00007.jpg" not in written and "1 of 10 dropped as blurred" in proc.stdout
-    proc = run_cli("map", out, "--sfm", "incremental", "--matcher", "sequential", "--test-every", "3", check=True)
+    assert len(written) == 24 and "frame00007.jpg" not in written and "1 of 25 dropped as blurred" in proc.stdout
+    # every other frame (1.6 m apart) registered only 6 of 13
+    run_cli("map", out, "--sfm", "incremental", "--matcher", "sequential", "--test-every", "4", check=True)
     mapped = load_scene(out)
-    assert len(mapped.names) >= 8 and len(mapped.test_names) >= 2
+    assert len(mapped.names) >= 22 and len(mapped.test_names) >= 5  # measured: 24 of 24 registered
     ckpt = tmp_path / "tiny.pt"
     # the tiny config, shortened: the path is under test here, not the network's accuracy (test_training's)
     run_cli("train", out, "--out", ckpt, "--config", "tiny", "--iters-3d", "30", "--iters-joint", "20", check=True,
@@ -115,15 +118,14 @@ def test_a_video_of_the_tiny_scene_goes_through_frames_map_train_localize(tiny_s
     rows = [json.loads(line) for line in (tmp_path / "res" / "results.jsonl").read_text().splitlines()]
     assert sorted(r["name"] for r in rows) == sorted(mapped.test_names)
     # the sift strategy localizes the test frames against the map made without poses
-    sift = load_scene(out)
     from pixviz.core.localizer import Localizer
     from pixviz.core.pnp import PnPConfig
     from pixviz.core.selection import SelectConfig
 
-    loc = Localizer(sift, model=None)
-    errs = [loc.localize(n, SelectConfig(strategy="sift"), PnPConfig()) for n in sift.test_names]
-    ok = [pose_error(r.pose, r.gt_pose)[0] for r in errs if r.ok]
-    assert len(ok) >= len(errs) - 1 and np.median(ok) < 0.05 * sift.extent()
+    loc = Localizer(mapped, model=None)
+    results = [loc.localize(n, SelectConfig(strategy="sift"), PnPConfig()) for n in mapped.test_names]
+    errs = [pose_error(r.pose, r.gt_pose)[0] for r in results if r.ok]
+    assert len(errs) >= len(results) - 1 and np.median(errs) < 0.02 * mapped.extent(), (errs, mapped.extent())
 
 
 def test_cameras_are_shared_by_size_and_exif_and_across_extraction_calls(tmp_path):

@@ -81,9 +81,13 @@ def main(conf: FramesConfig, video: Path, scene_dir: Path) -> FramesReport:
     _write(sharp, scene_dir, images)
     report = FramesReport(index, len(taken), len(taken) - len([t for t in taken if t[2] >= threshold]), threshold,
                           len(sharp), images)
-    print(f"frames: {report.n_written} frames -> {images} (every {every}th of {index}; {report.n_blurred} of "
+    print(f"frames: {report.n_written} frames -> {images} ({_taken(every, index)}; {report.n_blurred} of "
           f"{len(taken)} dropped as blurred: Laplacian variance < {threshold:.1f} = {conf.blur_fraction} x median)")
     return report
+
+
+def _taken(every: int, n: int) -> str:
+    return f"all {n} frames" if every == 1 else f"every {every}{'nd' if every == 2 else 'rd' if every == 3 else 'th'} of {n}"
 
 
 def _write(frames: list[tuple[int, bytes, float]], scene_dir: Path, images: Path) -> None:
