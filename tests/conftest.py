@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -9,12 +10,22 @@ import pytest
 
 @pytest.fixture(scope="session")
 def tiny_scene(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The tiny synthetic scene (seed 0), rendered and mapped once per test session."""
+    """The tiny synthetic scene (seed 0), rendered and mapped once per run: with pytest-xdist the first worker to
+    need it makes it under a file lock in the workers' common temp folder and the others read it (each worker
+    made its own before: 30-42 s each). Tests only read it; ``generate.main`` swaps the finished folder in."""
+    from filelock import FileLock
+
     from pixviz.synth import generate
     from pixviz.synth.config import preset
 
-    out = tmp_path_factory.mktemp("synth") / "tiny"
-    return generate.main(preset("tiny", seed=0), out)
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent
+    out = root / "shared-synth" / "tiny"
+    with FileLock(str(root / "shared-synth.lock")):
+        if not out.is_dir():
+            generate.main(preset("tiny", seed=0), out)
+    return out
 
 
 @pytest.fixture(scope="session")
