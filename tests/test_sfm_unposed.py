@@ -32,13 +32,14 @@ def temple_unposed(tmp_path_factory):
     assert len(names) == N_TEMPLE
     for n in names:
         shutil.copyfile(TEMPLE / "images" / n, root / "images" / n)
-    proc = run_cli("map", root, "--sfm", "incremental", "--test-every", "4", check=True)
+    proc = run_cli("map", root, "--test-every", "4", check=True)  # images only: --sfm incremental by itself
     return root, names, proc
 
 
 def test_temple_without_poses_maps_and_aligns_to_the_real_poses(temple_unposed):
     root, names, proc = temple_unposed
-    assert "images registered" in proc.stdout
+    assert "has images and no poses: structure from motion (--sfm incremental)" in proc.stdout
+    assert "map --sfm incremental:" in proc.stdout and "images registered" in proc.stdout
     scene = load_scene(root)
     registered = sorted(scene.names)
     assert len(registered) >= N_TEMPLE - 1

@@ -18,7 +18,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="write the mapped scene to this folder (images linked) instead of into SCENE")
     p.add_argument("--sfm", choices=["incremental", "global"], default=None,
                    help="no poses: map SCENE/images with pycolmap's incremental or global mapper, then split every "
-                        "--test-every-th registered image off as a test image")
+                        "--test-every-th registered image off as a test image (a folder holding only images/ gets "
+                        "incremental without the flag)")
     p.add_argument("--test-every", type=int, default=8, help="with --sfm: every N-th registered image is a test "
                                                              "image (default: 8)")
     from pixviz.data.sfm import MapConfig
@@ -28,14 +29,16 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pixviz.data import sfm
+    from pixviz.data import reconstruct, sfm
+    from pixviz.util.errors import PixvizError
 
     conf = dataclass_from_args(sfm.MapConfig(), args)
+    if args.sfm is None and reconstruct.images_only(args.scene):
+        args.sfm = "incremental"
+        print(f"map: {args.scene} has images and no poses: structure from motion (--sfm incremental)")
     if args.sfm is None:
         sfm.main(conf, args.scene, out_dir=args.out)
         return 0
-    from pixviz.data import reconstruct
-    from pixviz.util.errors import PixvizError
 
     if conf.matcher == "poses":
         raise PixvizError("--matcher poses needs poses; with --sfm use exhaustive (photos) or sequential (frames)")

@@ -112,6 +112,16 @@ def _camera_id(db: Path, name: str) -> int:
         con.close()
 
 
+# What makes a folder more than images: a COLMAP model (sparse/ or the files at its root) or Cambridge's lists.
+_POSE_FILES = ("sparse", "cameras.txt", "cameras.bin", "images.txt", "images.bin", "dataset_train.txt")
+
+
+def images_only(scene_dir: Path) -> bool:
+    """The folder holds ``images/`` and no poses (SPEC's third scene format): `pixviz map` maps it with SfM."""
+    scene_dir = Path(scene_dir)
+    return (scene_dir / "images").is_dir() and not any((scene_dir / f).exists() for f in _POSE_FILES)
+
+
 def _check(scene_dir: Path) -> tuple[Path, list[str]]:
     image_dir = scene_dir / "images"
     if not image_dir.is_dir():
