@@ -23,7 +23,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
     A command's arguments need its settings' defaults, and those modules import what the command needs (torch for
     localize, pycolmap for map): building all twelve took 3.9 s before any command ran, for `pixviz --help` or a
-    one-line error too. Built lazily, `pixviz --help` takes 0.1 s."""
+    one-line error too. Built lazily, `pixviz --help` takes 0.2 s."""
     parser = argparse.ArgumentParser(prog="pixviz", description="PixSelect relocalization and its visual debugger.")
     parser.add_argument("--version", action="version", version=f"pixviz {__version__}")
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")

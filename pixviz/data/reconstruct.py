@@ -13,7 +13,6 @@ images only. Writes ``sparse/0/``, ``database.db``, ``train.txt``, ``test.txt``;
 from __future__ import annotations
 
 import itertools
-import os
 import shutil
 import sqlite3
 import tempfile
@@ -140,7 +139,7 @@ def _check(scene_dir: Path) -> tuple[Path, list[str]]:
 def reconstruct(conf: SfmConfig, image_dir: Path, names: list[str], work: Path, clock: Stopwatch
                 ) -> pycolmap.Reconstruction:
     """SIFT, matching and mapping in ``work`` (which keeps ``database.db``); the largest model."""
-    from pixviz.data.sfm import match_pairs, sequential_pairs
+    from pixviz.data.sfm import match_pairs, resolve_threads, sequential_pairs
 
     pycolmap.logging.minloglevel = 2
     db = work / "database.db"
@@ -154,8 +153,8 @@ def reconstruct(conf: SfmConfig, image_dir: Path, names: list[str], work: Path, 
     pairs = (sequential_pairs(names, conf.overlap, quadratic=True) if conf.matcher == "sequential"
              else list(itertools.combinations(names, 2)))
     with stage(clock, "matching"):
-        match_pairs(db, pairs, work, num_threads=conf.num_threads if conf.num_threads > 0 else (os.cpu_count() or 1),
-                    seed=conf.seed, desc=f"map: match ({conf.matcher})")
+        match_pairs(db, pairs, work, num_threads=resolve_threads(conf.num_threads), seed=conf.seed,
+                    desc=f"map: match ({conf.matcher})")
     out = work / "models"
     out.mkdir()
     with stage(clock, f"{conf.sfm} mapping"), progress.bar(total=len(names), desc=f"map: {conf.sfm} SfM",

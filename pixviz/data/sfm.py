@@ -142,8 +142,9 @@ def _write_database(db_path: Path, rec: pycolmap.Reconstruction) -> None:
         db.close()
 
 
-def _threads(conf: MapConfig) -> int:
-    return conf.num_threads if conf.num_threads > 0 else (os.cpu_count() or 1)
+def resolve_threads(num_threads: int) -> int:
+    """A ``num_threads`` setting (<= 0: every core) as a thread count."""
+    return num_threads if num_threads > 0 else (os.cpu_count() or 1)
 
 
 def build_map(scene: Scene, conf: MapConfig, work_dir: Path, *, clock: Stopwatch | None = None,
@@ -192,7 +193,7 @@ def build_map(scene: Scene, conf: MapConfig, work_dir: Path, *, clock: Stopwatch
 def _extract(scene: Scene, conf: MapConfig, db_path: Path) -> None:
     names = scene.train_names
     ext = pycolmap.FeatureExtractionOptions()
-    ext.num_threads = _threads(conf)
+    ext.num_threads = resolve_threads(conf.num_threads)
     ext.max_image_size = conf.max_image_size
     ext.sift.max_num_features = conf.max_num_features
     chunk = 8
@@ -204,8 +205,8 @@ def _extract(scene: Scene, conf: MapConfig, db_path: Path) -> None:
 
 
 def _match(scene: Scene, conf: MapConfig, db_path: Path, work_dir: Path) -> None:
-    match_pairs(db_path, _pairs(scene, scene.train_names, conf), work_dir, num_threads=_threads(conf), seed=conf.seed,
-                desc=f"map: match ({conf.matcher})")
+    match_pairs(db_path, _pairs(scene, scene.train_names, conf), work_dir,
+                num_threads=resolve_threads(conf.num_threads), seed=conf.seed, desc=f"map: match ({conf.matcher})")
 
 
 def sequential_pairs(names: list[str], overlap: int, *, quadratic: bool = False) -> list[tuple[str, str]]:
@@ -219,8 +220,9 @@ def sequential_pairs(names: list[str], overlap: int, *, quadratic: bool = False)
 
 def match_pairs(db_path: Path, pairs: list[tuple[str, str]], work_dir: Path, *, num_threads: int, seed: int,
                 desc: str) -> None:
-    """Match and verify ``pairs`` (image names in the database), in chunks of 200 for a progress bar with counts:
-    one pycolmap call for all pairs took as long (81 vs 85 s on the default scene)."""
+    """Match and verify ``pairs`` (image names in the database), in chunks of 200 for a progress bar with counts.
+    The chunks cost little on the default scene's posed mapping (one call 81 s, chunks 85 s) but more on
+    templeRing's 1081 exhaustive pairs (23 s in one call, 32 s in chunks: another run)."""
     mo = pycolmap.FeatureMatchingOptions()
     mo.num_threads = num_threads
     verify = pycolmap.TwoViewGeometryOptions()
@@ -241,7 +243,7 @@ def _triangulate(scene: Scene, conf: MapConfig, rec: pycolmap.Reconstruction, db
                  work_dir: Path) -> pycolmap.Reconstruction:
     opts = pycolmap.IncrementalPipelineOptions()
     opts.triangulation.min_angle = conf.min_tri_angle
-    opts.num_threads = _threads(conf)
+    opts.num_threads = resolve_threads(conf.num_threads)
     opts.random_seed = conf.seed
     tri_dir = work_dir / "triangulated"
     tri_dir.mkdir(exist_ok=True)
