@@ -7,8 +7,18 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pixviz.core.guided import CandidateIndex, cell_of, heat_at, keep_reliable, match_guided
-from pixviz.core.localizer import Localizer
+from pixviz.core.guided import (
+    AUTO_FACTOR,
+    CandidateIndex,
+    cell_of,
+    heat_at,
+    heat_mask,
+    keep_reliable,
+    match_guided,
+    mean_descriptors,
+    prior_errors,
+)
+from pixviz.core.localizer import PRIOR_IMAGES, Localizer
 from pixviz.core.pnp import PnPConfig
 from pixviz.core.prediction import Prediction
 from pixviz.core.selection import SelectConfig
@@ -97,6 +107,18 @@ def test_heat_is_bilinear_at_keypoints_and_cells_hold_them():
     assert list(keep_reliable(np.array([0.2, 0.9, 0.6, 0.95]), 0.5, 2)) == [3, 1]
 
 
+def test_the_extraction_mask_is_where_the_bilinear_heatmap_keeps():
+    h, w, stride = 4, 6, 8
+    heat = np.random.default_rng(0).uniform(0, 1, (h, w))
+    pred = _grid_prediction(h, w, stride, heat, np.zeros((h, w, 3)))
+    mask = heat_mask(pred, 0.5, (h * stride, w * stride))
+    ys, xs = np.mgrid[: h * stride, : w * stride]
+    at = heat_at(pred, np.stack([xs.ravel() + 0.5, ys.ravel() + 0.5], 1)).reshape(mask.shape)
+    assert set(np.unique(mask)) == {0, 255}
+    clear = np.abs(at - 0.5) > 0.02  # cv2.remap interpolates in fixed point
+    assert np.array_equal(mask[clear] > 0, at[clear] >= 0.5) and clear.mean() > 0.9
+
+
 def test_the_prior_rescues_a_match_the_ratio_test_throws_away():
     """Two map points 10 m apart with the same descriptor (a repetitive facade): plain matching cannot tell them
     apart (ratio ~1), the prior (2 m around the predicted coordinate) keeps only the right one. The heatmap drops
@@ -116,17 +138,44 @@ def test_the_prior_rescues_a_match_the_ratio_test_throws_away():
     uv = np.array([[12.0, 12.0], [28.0, 28.0]])  # cells (1, 1) and (3, 3)
     desc = np.vstack([d, others[5]]).astype(np.float32)
     sel = SelectConfig(strategy="guided", guided_radius=2.0)
-    m = match_guided(pred, uv, desc, index, matcher, sel)
+    m = match_guided(pred, uv, desc, index, matcher, sel, radius=2.0)
     assert list(m.kept_K) == [0] and m.n_with_candidates == 1  # keypoint 1 scores 0 on the heatmap
     assert list(m.feature_idx_N) == [0] and np.allclose(m.xyz_N3, [[0.0, 0.0, 10.0]])
-    plain = match_guided(pred, uv, desc, index, matcher, sel, prior=False)
+    plain = match_guided(pred, uv, desc, index, matcher, sel, radius=2.0, prior=False)
     assert len(plain.feature_idx_N) == 0  # the ratio test between the twin points rejects it
     # without the heatmap filter the second keypoint is tried too: its predicted coordinate (0, 0, 0) has no
     # map point within 2 m, so it gets no candidate and no match
-    everything = match_guided(pred, uv, desc, index, matcher, sel, heatmap=False)
+    everything = match_guided(pred, uv, desc, index, matcher, sel, radius=2.0, heatmap=False)
     assert list(everything.kept_K) == [0, 1] and everything.n_with_candidates == 1
     assert list(everything.feature_idx_N) == [0]
-    assert not match_guided(pred, uv, desc, index, matcher, dataclasses.replace(sel, guided_radius=0.1)).uv_N2.size
+    assert not match_guided(pred, uv, desc, index, matcher, sel, radius=0.1).uv_N2.size
+    # one mean descriptor per point: the twins' means are as alike, and the prior still tells them apart
+    by_mean = CandidateIndex(sift_map, "mean")
+    assert len(by_mean.map.descriptors_MD) == len(by_mean.xyz_P3) == 22
+    m = match_guided(pred, uv, desc, by_mean, matcher, sel, radius=2.0)
+    assert list(m.feature_idx_N) == [0] and np.allclose(m.xyz_N3, [[0.0, 0.0, 10.0]])
+
+
+def test_a_points_mean_descriptor_is_its_observations_mean_at_a_descriptors_length():
+    xyz = np.array([[0.0, 0, 0], [5.0, 0, 0]])
+    desc = np.zeros((5, 128), np.float32)
+    desc[0, 0], desc[1, 0], desc[1, 1] = 300.0, 100.0, 200.0  # point 7: two observations
+    desc[2:, 2] = [50.0, 60.0, 70.0]  # point 3: three, along one axis
+    m = mean_descriptors(SiftMap(desc, np.array([7, 7, 3, 3, 3]), np.repeat(xyz, [2, 3], axis=0)))
+    assert list(m.point_ids_M) == [3, 7] and np.allclose(m.xyz_M3, [xyz[1], xyz[0]])
+    assert np.allclose(np.linalg.norm(m.descriptors_MD, axis=1), 512.0)
+    assert np.allclose(m.descriptors_MD[0, 2], 512.0)  # one direction: the mean is that direction
+    assert np.allclose(m.descriptors_MD[1, :2], np.array([400.0, 200.0]) / np.hypot(400, 200) * 512, atol=1e-3)
+
+
+def test_prior_errors_are_the_distances_from_the_predicted_cell_to_the_point():
+    h, w, stride = 2, 3, 8
+    coords = np.zeros((h, w, 3))
+    coords[0, 2] = [1.0, 2.0, 2.0]
+    pred = _grid_prediction(h, w, stride, np.ones((h, w)), coords)
+    uv = np.array([[20.0, 4.0], [4.0, 12.0]])  # cells (0, 2) and (1, 0)
+    assert np.allclose(prior_errors(pred, uv, np.array([[1.0, 2.0, 5.0], [0.0, 4.0, 0.0]])), [3.0, 4.0])
+    assert prior_errors(pred, np.zeros((0, 2)), np.zeros((0, 3))).shape == (0,)
 
 
 class _WithOracle(Localizer):
@@ -137,9 +186,28 @@ class _WithOracle(Localizer):
 def oracle_localizer(tiny_scene):
     scene = load_scene(tiny_scene)
     loc = _WithOracle(scene, model=None)
-    for n in scene.test_names:
+    for n in scene.test_names + scene.train_names:  # train images too: the automatic radius is measured on them
         loc._cache.put(n, depth_oracle(scene, n, stride=8, noise=0.1, seed=0, random_heat=False))
     return loc
+
+
+def test_the_automatic_radius_is_a_multiple_of_the_priors_median_error_on_the_train_images(oracle_localizer):
+    loc = oracle_localizer
+    names = loc.scene.train_names
+    spread = names[::max(1, len(names) // PRIOR_IMAGES)][:PRIOR_IMAGES]  # eight train images over the list
+    assert len(spread) == PRIOR_IMAGES < len(names)
+    errs = []
+    for name in spread:
+        img = loc.scene.image(name)
+        obs = [p for p in img.points2D if p.has_point3D()]
+        xyz = np.array([loc.scene.reconstruction.points3D[p.point3D_id].xyz for p in obs])
+        errs.append(prior_errors(loc.prediction(name), np.array([p.xy for p in obs]), xyz))
+    expected = AUTO_FACTOR * np.median(np.concatenate(errs))
+    assert expected > 0
+    assert loc.guided_radius(SelectConfig()) == pytest.approx(expected)
+    assert loc.guided_radius(SelectConfig(guided_radius=0.7)) == 0.7
+    r = loc.localize(loc.scene.test_names[0], SelectConfig(strategy="guided"), PnPConfig())
+    assert r.diagnostics["guided"]["radius"] == pytest.approx(expected)
 
 
 def test_a_tiny_scene_query_localizes_with_guided_where_sift_does(oracle_localizer):
@@ -194,7 +262,11 @@ def test_the_viewer_offers_guided_with_live_controls_and_draws_its_keypoints(ora
                                                   r.select.guided_ratio) == (0.7, 0.4, 0.85)
         assert r.diagnostics["guided"]["sift_keypoints"] > r.n_keypoints > 0
         assert not app.gui.controls_a.guided_radius.disabled and app.gui.controls_a.threshold.disabled
-        # the panel now carries the SIFT keypoints (grey dropped, white kept) beside the matched ones
+        kept_only = r.diagnostics["guided"]["sift_keypoints"]  # extracted where the heatmap keeps: none grey
+        app.set_settings(guided_extract="all")
+        r = app.results["A"]
+        assert r.select.guided_extract == "all" and r.diagnostics["guided"]["sift_keypoints"] > kept_only
+        # the panel now carries every SIFT keypoint (grey dropped, white kept) beside the matched ones
         panel = app.panels["A"]
         grey = (np.abs(panel.astype(int) - 150).sum(-1) == 0).sum()
         assert grey > (np.abs(plain.astype(int) - 150).sum(-1) == 0).sum()

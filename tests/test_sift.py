@@ -82,3 +82,33 @@ def test_sift_localizes_the_tiny_synthetic_scene(tiny_scene):
     good = [r for r in results if r.ok and r.t_err < 0.002 * scene.extent() and r.r_err_deg < 1.0]
     assert len(good) >= len(results) // 2, [(r.name, r.n_keypoints, r.t_err) for r in results]
     assert np.median([r.n_inliers for r in good]) > 30
+
+
+def test_opencvs_sift_finds_colmaps_keypoints_with_colmaps_descriptors():
+    """The guided strategies' fast extractor: on a templeRing image OpenCV's keypoints lie where COLMAP's do (its
+    precise upscaling and COLMAP's +0.5 pixel convention: without either the median offset is 0.35-0.5 px) and
+    their descriptors, root-normalized on COLMAP's uint8 scale, sit close to COLMAP's (raw OpenCV descriptors:
+    0.35 of a descriptor's length from them against 0.075)."""
+    import cv2
+
+    from pixviz.core.sift import SiftMap, SiftMatcher
+
+    rgb = cv2.cvtColor(cv2.imread(str(sorted((TEMPLE / "images").iterdir())[3])), cv2.COLOR_BGR2RGB)
+    matcher = SiftMatcher(SiftMap(np.zeros((2, 128), np.float32), np.array([1, 2]), np.zeros((2, 3))))
+    uv_c, desc_c = matcher.features(rgb)
+    uv_o, desc_o = matcher.features(rgb, extractor="opencv")
+    assert desc_o.dtype == np.float32 and desc_o.shape == (len(uv_o), 128) and desc_o.max() <= 255
+    assert 0.8 < len(uv_o) / len(uv_c) < 1.2
+    pairs = [(a.queryIdx, a.trainIdx, a.distance)
+             for a, b in cv2.BFMatcher(cv2.NORM_L2).knnMatch(desc_o, desc_c, k=2) if a.distance < 0.8 * b.distance]
+    q, t, dist = (np.array(v) for v in zip(*pairs))
+    offset = np.linalg.norm(uv_o[q] - uv_c[t], axis=1)
+    assert len(pairs) > 0.7 * len(uv_o) and np.mean(offset < 1.0) > 0.95
+    assert np.median(offset) < 0.05  # the same keypoints
+    assert np.median(dist[offset < 1.0]) < 0.15 * 512  # the same descriptors
+    # a mask keeps only the keypoints inside it, the same ones
+    mask = np.zeros(rgb.shape[:2], np.uint8)
+    mask[:, : rgb.shape[1] // 2] = 255
+    uv_m, desc_m = matcher.features(rgb, extractor="opencv", mask_HW=mask)
+    left = uv_o[:, 0] < rgb.shape[1] // 2
+    assert np.all(uv_m[:, 0] < rgb.shape[1] // 2 + 1) and abs(len(uv_m) - left.sum()) <= 0.02 * left.sum()

@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from typing import Literal
 
+import cv2
 import numpy as np
 from scipy.ndimage import map_coordinates
 from scipy.spatial import cKDTree
@@ -30,10 +32,29 @@ GUIDED: dict[str, tuple[bool, bool]] = {"guided": (True, True), "guided_noheat":
                                         "guided_noprior": (True, False)}
 
 
-class CandidateIndex:
-    """The map's 3D points in a KD-tree, each with the rows of its observations' descriptors."""
+PointDescriptors = Literal["mean", "all"]
 
-    def __init__(self, sift_map: SiftMap) -> None:
+
+def mean_descriptors(sift_map: SiftMap) -> SiftMap:
+    """One descriptor per 3D point: the mean of its observations', scaled to a COLMAP descriptor's length (512).
+
+    The default scene's map has 11.3 observations per point (288502 for 25583 points); matching against every
+    observation cost the candidate matching 6x the time (205 against 35 ms per query, radius 1.5) for 2.56
+    against 2.65 cm (docs/guided.md)."""
+    ids, first, inv = np.unique(sift_map.point_ids_M, return_index=True, return_inverse=True)
+    mean = np.zeros((len(ids), sift_map.descriptors_MD.shape[1]))
+    np.add.at(mean, inv, sift_map.descriptors_MD)
+    mean *= 512.0 / np.maximum(np.linalg.norm(mean, axis=1, keepdims=True), 1e-9)
+    return SiftMap(mean.astype(np.float32), ids, sift_map.xyz_M3[first])
+
+
+class CandidateIndex:
+    """The map's 3D points in a KD-tree, each with the rows of its observations' descriptors (``all``) or with one
+    descriptor, their mean (``mean``: :func:`mean_descriptors`)."""
+
+    def __init__(self, sift_map: SiftMap, descriptors: PointDescriptors = "all") -> None:
+        if descriptors == "mean":
+            sift_map = mean_descriptors(sift_map)
         ids, first, point_M = np.unique(sift_map.point_ids_M, return_index=True, return_inverse=True)
         self.map = sift_map
         self.xyz_P3 = sift_map.xyz_M3[first]
@@ -60,6 +81,21 @@ def heat_at(pred: Prediction, uv_N2: np.ndarray) -> np.ndarray:
     """The heatmap, bilinear, at pixel positions (COLMAP convention, as the cells' ``uv_hw2``)."""
     fy, fx = _cell_coords(pred, uv_N2)
     return map_coordinates(np.nan_to_num(pred.heatmap_hw.astype(np.float64)), [fy, fx], order=1, mode="nearest")
+
+
+def heat_mask(pred: Prediction, threshold: float, shape_HW: tuple[int, int]) -> np.ndarray:
+    """uint8 mask (255 where the heatmap, bilinear as :func:`heat_at`, scores >= ``threshold``) of an image of
+    ``shape_HW``: where the ``kept`` extraction looks for keypoints. cv2.remap, because :func:`heat_at` over every
+    pixel of a 640 x 480 image took 46 ms."""
+    h, w = shape_HW
+    n = max(h, w)
+    centres = np.arange(n) + 0.5  # pixel centres, COLMAP convention: row k's y and column k's x
+    fy, fx = _cell_coords(pred, np.stack([centres, centres], 1))
+    map_x = np.ascontiguousarray(np.broadcast_to(fx[:w].astype(np.float32)[None, :], (h, w)))
+    map_y = np.ascontiguousarray(np.broadcast_to(fy[:h].astype(np.float32)[:, None], (h, w)))
+    heat = np.nan_to_num(pred.heatmap_hw.astype(np.float32))
+    up = cv2.remap(heat, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    return np.where(up >= threshold, 255, 0).astype(np.uint8)
 
 
 def cell_of(pred: Prediction, uv_N2: np.ndarray) -> np.ndarray:
@@ -91,6 +127,24 @@ class GuidedMatches:
     timings: dict[str, float]
 
 
+# The automatic radius: this many times the prior's median error on the map's own observations (train images).
+# Default scene: the best fixed radius was 1.5 m (docs/guided.md) where the train images' median error is
+# AUTO_CALIBRATION_M; templeRing: see docs/guided.md.
+AUTO_FACTOR = 3.0
+
+
+def prior_errors(pred: Prediction, uv_N2: np.ndarray, xyz_N3: np.ndarray) -> np.ndarray:
+    """Distances between the predicted coordinate at each pixel (its output cell's) and its 3D point."""
+    if not len(uv_N2):
+        return np.zeros(0)
+    return np.linalg.norm(pred.coords_at(cell_of(pred, uv_N2)).astype(np.float64) - xyz_N3, axis=1)
+
+
+def auto_radius(median_error: float) -> float:
+    """The candidates' radius for a prior whose median error on the map's observations is ``median_error``."""
+    return AUTO_FACTOR * float(median_error)
+
+
 def keep_reliable(heat_F: np.ndarray, threshold: float, max_kps: int) -> np.ndarray:
     """Indices of the keypoints scoring >= ``threshold``, at most ``max_kps``, best first."""
     idx = np.flatnonzero(heat_F >= threshold)
@@ -98,8 +152,10 @@ def keep_reliable(heat_F: np.ndarray, threshold: float, max_kps: int) -> np.ndar
 
 
 def match_guided(pred: Prediction, uv_F2: np.ndarray, desc_FD: np.ndarray, index: CandidateIndex,
-                 matcher: SiftMatcher, sel, *, heatmap: bool = True, prior: bool = True) -> GuidedMatches:
-    """Steps 1-3 of the module docstring on one query's SIFT features (``sel``: a SelectConfig's guided fields)."""
+                 matcher: SiftMatcher, sel, *, radius: float, heatmap: bool = True, prior: bool = True
+                 ) -> GuidedMatches:
+    """Steps 1-3 of the module docstring on one query's SIFT features (``sel``: a SelectConfig's guided fields;
+    ``radius``: the candidates' radius in scene units, :func:`auto_radius` when the setting is 0)."""
     t0 = time.perf_counter()
     heat_F = heat_at(pred, uv_F2) if len(uv_F2) else np.zeros(0)
     kept = keep_reliable(heat_F, sel.guided_threshold, sel.guided_max_kps) if heatmap else np.arange(len(uv_F2))
@@ -110,7 +166,7 @@ def match_guided(pred: Prediction, uv_F2: np.ndarray, desc_FD: np.ndarray, index
         return GuidedMatches(m["uv_N2"], m["xyz_N3"], m["scores_N"], m["feature_idx_N"], kept, heat_F, len(kept),
                              {"filter": (t1 - t0) * 1e3, "candidates": 0.0, "match": (t2 - t1) * 1e3})
     cells_K = cell_of(pred, uv_F2[kept])
-    cands = index.candidates(pred.coords_at(cells_K).astype(np.float64), sel.guided_radius)
+    cands = index.candidates(pred.coords_at(cells_K).astype(np.float64), radius)
     t2 = time.perf_counter()
     q, obs, score = _match_candidates(kept, cands, desc_FD, index, sel.guided_ratio, locality_K=cells_K)
     q, obs, score = one_per_point(q, obs, score, index.map.point_ids_M)

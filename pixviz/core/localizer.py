@@ -190,6 +190,17 @@ def localize_prediction(pred: Prediction, camera: pycolmap.Camera, sel: SelectCo
 
 _DEFAULT_SELECT = SelectConfig()
 THREADS_EVERY = 10
+PRIOR_IMAGES = 8  # train images the automatic guided radius is measured on (one forward each, once per localizer)
+
+
+def _feature_key(name: str, sel: SelectConfig) -> tuple:
+    """What a query's SIFT features depend on: the image, the extraction settings, the extractor (``sift``'s own,
+    or the guided strategies'), and the heatmap threshold when only the kept keypoints are extracted (else None)."""
+    if sel.strategy == "sift":
+        return name, sel.sift_max_size, sel.sift_first_octave, sel.sift_extractor, None
+    masked = sel.guided_extract == "kept" and sel.strategy != "guided_noheat"
+    return (name, sel.sift_max_size, sel.sift_first_octave, sel.guided_extractor,
+            float(sel.guided_threshold) if masked else None)
 
 
 class Localizer:
@@ -216,7 +227,8 @@ class Localizer:
         # None: a ThreadTuner made on the first CPU forward; False: leave torch's thread count alone
         self._tuner = None if tune_threads else False
         self._forwards = 0
-        self._candidates = None
+        self._candidates: dict[str, object] = {}
+        self._prior_error: float | None = None
 
     @property
     def has_network(self) -> bool:
@@ -301,15 +313,25 @@ class Localizer:
 
     def sift_features(self, name: str, sel: SelectConfig = _DEFAULT_SELECT) -> tuple[np.ndarray, np.ndarray, float]:
         """The query's SIFT keypoints (F, 2), descriptors (F, 128) and the extraction's ms (computed once per
-        image and extraction setting)."""
+        image and extraction setting: ``sift_extractor`` for ``sift``, ``guided_extractor`` for the guided ones)."""
+        key = _feature_key(name, sel)
+        extractor, threshold = key[-2:]
+
         def extract() -> tuple:
             gt = self.ground_truth(name)
+            rgb = gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name)
+            pred = self.prediction(name) if threshold is not None else None  # the network first, outside the timing
             t0 = time.perf_counter()
-            uv, desc = self.sift.features(gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name),
-                                          max_size=sel.sift_max_size, first_octave=sel.sift_first_octave)
+            mask = None
+            if pred is not None:
+                from pixviz.core.guided import heat_mask
+
+                mask = heat_mask(pred, threshold, rgb.shape[:2])
+            uv, desc = self.sift.features(rgb, max_size=sel.sift_max_size, first_octave=sel.sift_first_octave,
+                                          extractor=extractor, mask_HW=mask)
             return uv, desc, (time.perf_counter() - t0) * 1e3
 
-        return self._features.get_or_compute((name, sel.sift_max_size, sel.sift_first_octave), extract)
+        return self._features.get_or_compute(key, extract)
 
     def sift_matches(self, name: str, sel: SelectConfig = _DEFAULT_SELECT) -> dict:
         """The query's SIFT 2D-3D matches (computed once per image and extraction setting)."""
@@ -317,16 +339,47 @@ class Localizer:
             uv, desc, extract_ms = self.sift_features(name, sel)
             return self.sift.match_features(uv, desc, extract_ms=extract_ms)
 
-        return self._sift_cache.get_or_compute((name, sel.sift_max_size, sel.sift_first_octave), match)
+        return self._sift_cache.get_or_compute(_feature_key(name, sel), match)
 
-    @property
-    def candidates(self):
-        """The map's points in a KD-tree for the ``guided`` strategies (built once)."""
-        if self._candidates is None:
+    def candidates(self, descriptors: str = "mean"):
+        """The map's points in a KD-tree for the ``guided`` strategies (built once per descriptor setting)."""
+        if descriptors not in self._candidates:
             from pixviz.core.guided import CandidateIndex
 
-            self._candidates = CandidateIndex(self.sift.map)
-        return self._candidates
+            self._candidates[descriptors] = CandidateIndex(self.sift.map, descriptors)
+        return self._candidates[descriptors]
+
+    def prior_error(self) -> float:
+        """The network's median coordinate error at the map's observations in up to ``PRIOR_IMAGES`` train images
+        spread over the list (scene units; measured once): what the automatic guided radius scales."""
+        if self._prior_error is None:
+            from pixviz.core.guided import prior_errors
+
+            names = self.scene.train_names
+            step = max(1, len(names) // PRIOR_IMAGES)
+            errs = []
+            for name in names[::step][:PRIOR_IMAGES]:
+                img = self.scene.image(name)
+                obs = [p for p in img.points2D if p.has_point3D()]
+                if not obs:
+                    continue
+                uv = np.array([p.xy for p in obs], dtype=np.float64)
+                xyz = np.array([self.scene.reconstruction.points3D[int(p.point3D_id)].xyz for p in obs])
+                errs.append(prior_errors(self.prediction(name), uv, xyz))
+            if not errs or not sum(len(e) for e in errs):
+                raise PixvizError("the map's train images have no 3D points to measure the guided radius on; "
+                                  "set --guided-radius", path=self.scene.root)
+            self._prior_error = float(np.median(np.concatenate(errs)))
+        return self._prior_error
+
+    def guided_radius(self, sel: SelectConfig) -> float:
+        """The candidates' radius in scene units: ``sel.guided_radius``, or when it is 0 the automatic one
+        (:func:`pixviz.core.guided.auto_radius` of :meth:`prior_error`)."""
+        if sel.guided_radius > 0:
+            return float(sel.guided_radius)
+        from pixviz.core.guided import auto_radius
+
+        return auto_radius(self.prior_error())
 
     def guided_matches(self, name: str, sel: SelectConfig):
         """:func:`pixviz.core.guided.match_guided` on the query (its network outputs and SIFT features cached)."""
@@ -334,10 +387,12 @@ class Localizer:
 
         heatmap, prior = GUIDED[sel.strategy]
         uv, desc, _ms = self.sift_features(name, sel)
-        return match_guided(self.prediction(name), uv, desc, self.candidates, self.sift, sel, heatmap=heatmap,
-                            prior=prior)
+        return match_guided(self.prediction(name), uv, desc, self.candidates(sel.guided_descriptors), self.sift,
+                            sel, radius=self.guided_radius(sel) if prior else 0.0, heatmap=heatmap, prior=prior)
 
     def _localize_guided(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
+        from pixviz.core.guided import GUIDED
+
         m = self.guided_matches(name, sel)
         uv_F2, _desc, extract_ms = self.sift_features(name, sel)
         kept_F = np.zeros(len(uv_F2), bool)
@@ -345,7 +400,8 @@ class Localizer:
         r = self._from_matches(name, sel, pnp, m.uv_N2, m.xyz_N3, m.scores_N, m.feature_idx_N,
                                {"extract": extract_ms, **m.timings}, network_ms=self.prediction(name).network_ms)
         r.diagnostics["guided"] = {"sift_keypoints": len(uv_F2), "kept": len(m.kept_K),
-                                   "with_candidates": m.n_with_candidates, "matches": len(m.uv_N2)}
+                                   "with_candidates": m.n_with_candidates, "matches": len(m.uv_N2),
+                                   "radius": self.guided_radius(sel) if GUIDED[sel.strategy][1] else None}
         r.features = {"uv_F2": uv_F2, "kept_F": kept_F}
         return r
 

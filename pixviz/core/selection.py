@@ -41,15 +41,31 @@ class SelectConfig:
     dense_count: int = 4800
     seed: int = 0
     # guided: SIFT keypoints with heatmap >= guided_threshold, at most guided_max_kps, each matched to the map's
-    # points within guided_radius (scene units) of its predicted coordinate, ratio test guided_ratio. Measured on
-    # the default scene (docs/guided.md): the predicted coordinate at SIFT keypoints is a median 0.63 m off;
-    # radius 0.5 / 1 / 1.5 / 2 m gave 4.9 / 2.9 / 2.2 / 2.4 cm (sift 2.0 cm) with matching 26 / 61 / 102 / 153 ms.
+    # points within guided_radius (scene units; 0: automatic, 3x the prior's median error on the map's train
+    # observations) of its predicted coordinate, ratio test guided_ratio, against one mean descriptor per point
+    # (guided_descriptors "mean") or every observation's ("all"). Measured on the default scene (docs/guided.md):
+    # the predicted coordinate at SIFT keypoints is a median 0.63 m off; radius 0.5 / 1 / 1.5 / 2 m gave
+    # 4.9 / 2.9 / 2.2 / 2.4 cm (sift 2.0 cm) with matching 26 / 61 / 102 / 153 ms.
     guided_threshold: float = 0.5
     guided_max_kps: int = 1000
-    guided_radius: float = 1.5
+    guided_radius: float = field(default=0.0, metadata={"help": "scene units; 0: automatic (3x the prior's median "
+                                                                "error on the map's train images)"})
     guided_ratio: float = 0.8
-    # Query SIFT (sift, guided): the longer image side is scaled down to at most sift_max_size (COLMAP's
-    # max_image_size) and sift_first_octave -1 (COLMAP's default, what mapping uses) doubles the image first.
+    guided_descriptors: Literal["mean", "all"] = field(default="mean", metadata={
+        "help": "a map point's descriptor for guided matching: its observations' mean, or each observation's"})
+    # Query SIFT extraction: COLMAP's (pycolmap, as the map was made) or OpenCV's (the same descriptors once
+    # root-normalized, 4x faster: 73 against 352 ms on a 640 x 480 query): sift_extractor for the `sift`
+    # strategy (the classical anchor keeps COLMAP's), guided_extractor for the guided ones.
+    sift_extractor: Literal["colmap", "opencv"] = field(default="colmap", metadata={
+        "help": "the sift strategy's query SIFT: COLMAP's (as the map) or OpenCV's (the same descriptors, faster)"})
+    guided_extractor: Literal["colmap", "opencv"] = field(default="opencv", metadata={
+        "help": "the guided strategies' query SIFT"})
+    # kept: the network runs first and OpenCV computes descriptors only where the heatmap scores >= the guided
+    # threshold (what the filter keeps anyway); all: every keypoint (the viewer then draws the dropped ones).
+    guided_extract: Literal["kept", "all"] = field(default="kept", metadata={
+        "help": "guided: extract only where the heatmap keeps (kept) or everywhere (all)"})
+    # Both extractors: the longer image side is scaled down to at most sift_max_size (COLMAP's
+    # max_image_size); sift_first_octave -1 (COLMAP's default, what mapping uses) doubles the image first.
     sift_max_size: int = 1600
     sift_first_octave: int = -1
 

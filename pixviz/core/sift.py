@@ -1,9 +1,10 @@
 """The classical anchor: structure-based localization with SIFT 2D-3D matching against the map.
 
 The map's 3D points carry the SIFT descriptors of their observations, read from the mapping database that
-``pixviz map`` keeps (``SCENE/database.db``). A query's SIFT features (pycolmap's extractor, the mapping settings)
-are matched to them with approximate nearest neighbours (FLANN k-d trees) and Lowe's ratio test, and the 2D-3D
-matches go to the same PnP backends as the learned strategies.
+``pixviz map`` keeps (``SCENE/database.db``). A query's SIFT features (pycolmap's extractor, the mapping settings;
+or OpenCV's, whose descriptors are COLMAP's once root-normalized: see :func:`opencv_sift`) are matched to them with
+approximate nearest neighbours (FLANN k-d trees) and Lowe's ratio test, and the 2D-3D matches go to the same PnP
+backends as the learned strategies.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import sqlite3
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import cv2
 import numpy as np
@@ -23,6 +24,12 @@ from pixviz.data.sfm import DATABASE_NAME, MapConfig, read_only_database
 from pixviz.util.errors import PixvizError
 
 _logger = logging.getLogger(__name__)
+
+Extractor = Literal["colmap", "opencv"]
+# OpenCV's contrast threshold that equals COLMAP's peak threshold (0.02 / 3 scales per octave on the DoG; OpenCV
+# divides its 0.04 default by the 3 layers and halves it): 1817 keypoints per default-scene query against COLMAP's
+# 1961, where OpenCV's default 0.04 found 1047.
+OPENCV_CONTRAST = 0.02
 
 
 @dataclass(frozen=True)
@@ -109,28 +116,41 @@ class SiftMatcher:
             self._extractors[first_octave] = pycolmap.FeatureExtractor.create(opts, device=pycolmap.Device.cpu)
         return self._extractors[first_octave]
 
-    def features(self, rgb_HW3: np.ndarray, *, max_size: int | None = None, first_octave: int = -1
-                 ) -> tuple[np.ndarray, np.ndarray]:
+    def features(self, rgb_HW3: np.ndarray, *, max_size: int | None = None, first_octave: int = -1,
+                 extractor: Extractor = "colmap", mask_HW: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Keypoints (N, 2) in pixels of the given image (COLMAP convention) and descriptors (N, 128) float32.
 
         Args:
             max_size: The image is downscaled so that its longer side is at most this (COLMAP's ``max_image_size``;
                 default: the mapping's, 1600); keypoints are scaled back.
             first_octave: COLMAP's first octave: -1 (its default, as mapping) doubles the image first; 0 does not.
+                OpenCV's extractor always starts at -1.
+            extractor: ``colmap`` (pycolmap's, as the map was made) or ``opencv`` (:func:`opencv_sift`, faster).
+            mask_HW: Only keypoints where this (image-sized) mask is non-zero: OpenCV then computes descriptors for
+                those only; COLMAP's extractor has no mask, its keypoints are filtered afterwards.
         """
         gray = cv2.cvtColor(rgb_HW3, cv2.COLOR_RGB2GRAY)
         limit = self.max_size if max_size is None else int(max_size)
         scale = min(1.0, limit / max(gray.shape))
+        mask = None if mask_HW is None else np.ascontiguousarray(mask_HW, dtype=np.uint8)
         if scale < 1.0:
             size = (max(1, round(gray.shape[1] * scale)), max(1, round(gray.shape[0] * scale)))
-            small = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
             sx, sy = gray.shape[1] / size[0], gray.shape[0] / size[1]
-            gray = small
+            gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+            mask = None if mask is None else cv2.resize(mask, size, interpolation=cv2.INTER_NEAREST)
         else:
             sx = sy = 1.0
-        kps, desc = self._extractor(first_octave).extract_from_uint8_array(np.ascontiguousarray(gray))
-        uv = np.array([[k.x * sx, k.y * sy] for k in kps], dtype=np.float64).reshape(-1, 2)
-        return uv, np.asarray(desc.data, dtype=np.float32).reshape(-1, 128)
+        if extractor == "opencv":
+            uv, desc = opencv_sift(gray, max_features=self.conf.max_features, mask_HW=mask)
+        else:
+            kps, desc = self._extractor(first_octave).extract_from_uint8_array(np.ascontiguousarray(gray))
+            uv = np.array([[k.x, k.y] for k in kps], dtype=np.float64).reshape(-1, 2)
+            desc = np.asarray(desc.data, dtype=np.float32).reshape(-1, 128)
+            if mask is not None:
+                px = np.clip(np.floor(uv).astype(np.int64), 0, [mask.shape[1] - 1, mask.shape[0] - 1])
+                inside = mask[px[:, 1], px[:, 0]] > 0
+                uv, desc = uv[inside], desc[inside]
+        return uv * [sx, sy], desc
 
     def match(self, rgb_HW3: np.ndarray) -> dict[str, np.ndarray | float]:
         """2D-3D matches of a query image.
@@ -160,6 +180,28 @@ class SiftMatcher:
         return {"uv_N2": uv_N2[q] if len(q) else np.zeros((0, 2)),
                 "xyz_N3": self.map.xyz_M3[mi] if len(mi) else np.zeros((0, 3)),
                 "scores_N": score, "feature_idx_N": idx, "extract_ms": extract_ms, "match_ms": (t2 - t1) * 1e3}
+
+
+def opencv_sift(gray_HW: np.ndarray, *, max_features: int = 8192, mask_HW: np.ndarray | None = None
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """OpenCV's SIFT with descriptors in COLMAP's convention: keypoints (N, 2) in COLMAP's pixel convention (+0.5)
+    and descriptors (N, 128) float32 on COLMAP's uint8 scale.
+
+    The two descriptors share the layout and the orientation convention; COLMAP root-normalizes (``L1_ROOT``:
+    L1-normalize, square root) and stores ``min(255, round(512 x))``. Computed at COLMAP's own keypoints, OpenCV's
+    descriptors so converted have a median cosine of 0.997 with COLMAP's (tests/test_sift.py checks the
+    agreement through matching). A mask (non-zero: wanted) drops keypoints before their descriptors are computed.
+    On 640 x 480 default-scene queries, side by side: 130 ms on 2 threads against COLMAP's 587 ms (1119 against
+    653 keypoints on those frames); with the heatmap's mask (7% of the image) 153 against 207 ms (another run).
+    """
+    sift = cv2.SIFT_create(nfeatures=int(max_features), contrastThreshold=OPENCV_CONTRAST, enable_precise_upscale=True)
+    kps, desc = sift.detectAndCompute(np.ascontiguousarray(gray_HW), mask_HW)
+    if desc is None or not len(kps):
+        return np.zeros((0, 2)), np.zeros((0, 128), np.float32)
+    uv = np.array([k.pt for k in kps], dtype=np.float64) + 0.5
+    d = desc.astype(np.float64)
+    d = np.sqrt(d / np.maximum(d.sum(1, keepdims=True), 1e-12))
+    return uv, np.minimum(np.round(512.0 * d), 255.0).astype(np.float32)
 
 
 def one_per_point(q_K: np.ndarray, m_K: np.ndarray, score_K: np.ndarray, point_ids_M: np.ndarray):

@@ -47,7 +47,7 @@ def slot_label(result) -> str:
     elif s.strategy == "sift":
         sel = "SIFT matched to the map"
     elif s.strategy.startswith("guided"):
-        sel = f"{s.strategy} T={s.guided_threshold} K={s.guided_max_kps} r={s.guided_radius} ratio={s.guided_ratio}"
+        sel = f"{s.strategy} T={s.guided_threshold} K={s.guided_max_kps} r={s.guided_radius or 'auto'} ratio={s.guided_ratio}"
     else:
         sel = f"pixselect T={s.threshold} nms={s.nms} K={s.max_kps}"
     return f"{sel} / {p.backend}"

@@ -13,7 +13,8 @@ T = TypeVar("T")
 
 def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, *, only: list[str] | None = None,
                        prefix: str = "") -> None:
-    """Add one option per field of dataclass ``cls`` (``Literal`` fields become choices)."""
+    """Add one option per field of dataclass ``cls`` (``Literal`` fields become choices; a field's ``flag`` and
+    ``help`` metadata name the option and explain it)."""
     hints = typing.get_type_hints(cls)
     for f in dataclasses.fields(cls):
         if only is not None and f.name not in only:
@@ -22,7 +23,7 @@ def add_dataclass_args(parser: argparse.ArgumentParser, cls: type, *, only: list
         default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
         flag = "--" + prefix + f.metadata.get("flag", f.name).replace("_", "-")
         kw: dict[str, Any] = {"dest": prefix.replace("-", "_") + f.name, "default": argparse.SUPPRESS,
-                              "help": f"(default: {default})"}
+                              "help": (f.metadata["help"] + " " if "help" in f.metadata else "") + f"(default: {default})"}
         origin = typing.get_origin(typ)
         if origin is typing.Literal:
             kw["choices"] = list(typing.get_args(typ))

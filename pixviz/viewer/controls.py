@@ -32,10 +32,12 @@ class SettingsControls:
         gui: ``server.gui`` (the controls go into the current container).
         initial: Initial values.
         strategies: The strategies offered (the localizer decides which can run).
+        radius_max: The guided radius slider's end (scene units; the viewer gives a twentieth of the extent).
     """
 
     def __init__(self, gui: viser.GuiApi, initial: Settings, strategies: list[str],
-                 on_change: Callable[[viser.GuiEvent | None], None] | None = None) -> None:
+                 on_change: Callable[[viser.GuiEvent | None], None] | None = None, *,
+                 radius_max: float = 20.0) -> None:
         s, p = initial.select, initial.pnp
         self._base = initial
         strategy = s.strategy if s.strategy in strategies else strategies[0]
@@ -55,13 +57,20 @@ class SettingsControls:
         self.guided_max_kps = gui.add_slider("guided: max keypoints", 10, 8000, 10,
                                              int(min(max(s.guided_max_kps, 10), 8000)),
                                              hint="guided: at most this many kept SIFT keypoints, best scores first")
-        self.guided_radius = gui.add_slider("guided: radius", 0.1, 20.0, 0.1, float(s.guided_radius),
+        radius_max = max(float(radius_max), float(s.guided_radius), 1e-6)
+        self.guided_radius = gui.add_slider("guided: radius", 0.0, radius_max, radius_max / 1000,
+                                            float(s.guided_radius),
                                             hint="guided: map points within this distance (scene units) of the "
-                                                 "predicted coordinate are a keypoint's candidates")
+                                                 "predicted coordinate are a keypoint's candidates; 0: automatic "
+                                                 "(3x the prior's median error on the map's train images)")
         self.guided_ratio = gui.add_slider("guided: ratio", 0.5, 1.0, 0.01, float(s.guided_ratio),
                                            hint="guided: ratio test between the two nearest candidate points")
+        self.guided_extract = gui.add_dropdown("guided: extract", ("kept", "all"), initial_value=s.guided_extract,
+                                               hint="guided: SIFT only where the heatmap keeps (faster), or "
+                                                    "everywhere (the image then shows the dropped keypoints, grey)")
         self.handles = [self.strategy, self.threshold, self.nms, self.max_kps, self.pnp, self.reproj, self.iterations,
-                        self.guided_threshold, self.guided_max_kps, self.guided_radius, self.guided_ratio]
+                        self.guided_threshold, self.guided_max_kps, self.guided_radius, self.guided_ratio,
+                        self.guided_extract]
         if on_change is not None:
             self.on_update(on_change)
         self.strategy.on_update(lambda _e: self._enable())
@@ -78,6 +87,7 @@ class SettingsControls:
         self.nms.disabled = st not in ("pixselect", "high", "low")
         self.max_kps.disabled = st in ("dense", "sift") or st.startswith("guided")
         self.guided_threshold.disabled = self.guided_max_kps.disabled = st not in ("guided", "guided_noprior")
+        self.guided_extract.disabled = st not in ("guided", "guided_noprior")
         self.guided_radius.disabled = st not in ("guided", "guided_noheat")
         self.guided_ratio.disabled = st not in ("guided", "guided_noheat")
 
@@ -89,7 +99,8 @@ class SettingsControls:
                                   guided_threshold=float(self.guided_threshold.value),
                                   guided_max_kps=int(self.guided_max_kps.value),
                                   guided_radius=float(self.guided_radius.value),
-                                  guided_ratio=float(self.guided_ratio.value))
+                                  guided_ratio=float(self.guided_ratio.value),
+                                  guided_extract=str(self.guided_extract.value))
         pnp = dataclasses.replace(self._base.pnp, backend=str(self.pnp.value), reproj_threshold=float(self.reproj.value),
                                   iterations=int(self.iterations.value))
         return Settings(sel, pnp)
@@ -101,7 +112,7 @@ class SettingsControls:
                  "max_kps": self.max_kps, "pnp": self.pnp, "reproj_threshold": self.reproj,
                  "iterations": self.iterations, "guided_threshold": self.guided_threshold,
                  "guided_max_kps": self.guided_max_kps, "guided_radius": self.guided_radius,
-                 "guided_ratio": self.guided_ratio}
+                 "guided_ratio": self.guided_ratio, "guided_extract": self.guided_extract}
         for k, v in values.items():
             if k not in names:
                 raise KeyError(f"unknown setting {k!r}")

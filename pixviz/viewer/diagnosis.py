@@ -33,7 +33,7 @@ def guided_stage(r: QueryResult) -> str | None:
                 f"{s.guided_threshold}): lower it, or the network finds this view unreliable")
     if g["with_candidates"] < MIN_POINTS:
         return (f"the coordinate prior: {g['with_candidates']} of {g['kept']} kept keypoints have a map point within "
-                f"{s.guided_radius} of their predicted coordinate (coordinates off by more than the radius)")
+                f"{g.get('radius') or s.guided_radius:.3g} of their predicted coordinate (coordinates off by more than the radius)")
     if g["matches"] < MIN_POINTS:
         return (f"the ratio test ({s.guided_ratio}) among the candidates kept {g['matches']} of "
                 f"{g['with_candidates']} keypoints (descriptors do not tell the nearby points apart)")

@@ -255,11 +255,11 @@ def build_gui(server: viser.ViserServer, summary: SceneSummary, strategies: list
                                       disabled=not summary.has_network)
         h["show_kps_2d"] = gui.add_checkbox("keypoints in image", True)
     with gui.add_folder("Settings A"):
-        h["controls_a"] = SettingsControls(gui, settings_a, strategies)
+        h["controls_a"] = SettingsControls(gui, settings_a, strategies, radius_max=summary.extent / 20)
     with gui.add_folder("Compare A vs B", expand_by_default=False):
         h["compare"] = gui.add_checkbox("compare", False)
         with gui.add_folder("Settings B") as h["folder_b"]:
-            h["controls_b"] = SettingsControls(gui, settings_b, strategies)
+            h["controls_b"] = SettingsControls(gui, settings_b, strategies, radius_max=summary.extent / 20)
         h["folder_b"].visible = False
     with gui.add_folder("Diagnosis"):
         h["diagnosis"] = gui.add_markdown("")
