@@ -66,7 +66,10 @@ class CandidateIndex:
         """Per query coordinate, the rows of the points within ``radius`` (scene units)."""
         if not len(xyz_N3):
             return []
-        return list(self.tree.query_ball_point(np.asarray(xyz_N3, dtype=np.float64), r=float(radius)))
+        # unsorted: the matching orders candidates itself (default scene, 354 keypoints with 265 candidates each:
+        # 9.4 against 13.6 ms; per-chunk sparse distance matrices 10.5, two workers 18.4)
+        return list(self.tree.query_ball_point(np.asarray(xyz_N3, dtype=np.float64), r=float(radius),
+                                               return_sorted=False))
 
     def observations(self, points: list[int]) -> tuple[np.ndarray, np.ndarray]:
         """Observation rows of ``points`` and, for each, its position in ``points``."""
@@ -128,9 +131,11 @@ class GuidedMatches:
 
 
 # The automatic radius: this many times the prior's median error on the map's own observations (train images).
-# Default scene: the best fixed radius was 1.5 m (docs/guided.md) where the train images' median error is
-# AUTO_CALIBRATION_M; templeRing: see docs/guided.md.
-AUTO_FACTOR = 3.0
+# Measured (docs/guided.md, "The automatic radius"): default scene (train median 0.43 m) 1.5 / 2 / 3 / 4 / 5x gave
+# 4.0 / 3.8 / 2.9 / 2.5 / 2.7 cm, matching 16 / 20 / 28 / 43 / 62 ms; templeRing without poses (train median 0.028
+# units) 2 / 3 / 4 / 5 / 6x gave 0.39 / 0.33 / 0.26 / 0.20 / 0.20 mm in the GT's metres. A fixed 1.5 (the default
+# scene's metres) took in most of templeRing's map.
+AUTO_FACTOR = 4.0
 
 
 def prior_errors(pred: Prediction, uv_N2: np.ndarray, xyz_N3: np.ndarray) -> np.ndarray:

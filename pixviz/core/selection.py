@@ -41,14 +41,14 @@ class SelectConfig:
     dense_count: int = 4800
     seed: int = 0
     # guided: SIFT keypoints with heatmap >= guided_threshold, at most guided_max_kps, each matched to the map's
-    # points within guided_radius (scene units; 0: automatic, 3x the prior's median error on the map's train
+    # points within guided_radius (scene units; 0: automatic, 4x the prior's median error on the map's train
     # observations) of its predicted coordinate, ratio test guided_ratio, against one mean descriptor per point
     # (guided_descriptors "mean") or every observation's ("all"). Measured on the default scene (docs/guided.md):
     # the predicted coordinate at SIFT keypoints is a median 0.63 m off; radius 0.5 / 1 / 1.5 / 2 m gave
     # 4.9 / 2.9 / 2.2 / 2.4 cm (sift 2.0 cm) with matching 26 / 61 / 102 / 153 ms.
     guided_threshold: float = 0.5
     guided_max_kps: int = 1000
-    guided_radius: float = field(default=0.0, metadata={"help": "scene units; 0: automatic (3x the prior's median "
+    guided_radius: float = field(default=0.0, metadata={"help": "scene units; 0: automatic (4x the prior's median "
                                                                 "error on the map's train images)"})
     guided_ratio: float = 0.8
     guided_descriptors: Literal["mean", "all"] = field(default="mean", metadata={

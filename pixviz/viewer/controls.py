@@ -62,7 +62,7 @@ class SettingsControls:
                                             float(s.guided_radius),
                                             hint="guided: map points within this distance (scene units) of the "
                                                  "predicted coordinate are a keypoint's candidates; 0: automatic "
-                                                 "(3x the prior's median error on the map's train images)")
+                                                 "(4x the prior's median error on the map's train images)")
         self.guided_ratio = gui.add_slider("guided: ratio", 0.5, 1.0, 0.01, float(s.guided_ratio),
                                            hint="guided: ratio test between the two nearest candidate points")
         self.guided_extract = gui.add_dropdown("guided: extract", ("kept", "all"), initial_value=s.guided_extract,

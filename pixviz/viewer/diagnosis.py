@@ -29,8 +29,10 @@ def guided_stage(r: QueryResult) -> str | None:
         return None
     s = r.select
     if g["kept"] < MIN_POINTS:
-        return (f"the heatmap kept {g['kept']} of {g['sift_keypoints']} SIFT keypoints (threshold "
-                f"{s.guided_threshold}): lower it, or the network finds this view unreliable")
+        where = (f"SIFT ran only where it scores >= {s.guided_threshold}" if s.guided_extract == "kept"
+                 and s.strategy != "guided_noheat" else f"of {g['sift_keypoints']}, threshold {s.guided_threshold}")
+        return (f"the heatmap kept {g['kept']} SIFT keypoints ({where}): lower the threshold, or the network "
+                "finds this view unreliable")
     if g["with_candidates"] < MIN_POINTS:
         return (f"the coordinate prior: {g['with_candidates']} of {g['kept']} kept keypoints have a map point within "
                 f"{g.get('radius') or s.guided_radius:.3g} of their predicted coordinate (coordinates off by more than the radius)")
