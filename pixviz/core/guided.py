@@ -131,10 +131,10 @@ class GuidedMatches:
 
 
 # The automatic radius: this many times the prior's median error on the map's own observations (train images).
-# Measured (docs/guided.md, "The automatic radius"): default scene (train median 0.43 m) 1.5 / 2 / 3 / 4 / 5x gave
-# 4.0 / 3.8 / 2.9 / 2.5 / 2.7 cm, matching 16 / 20 / 28 / 43 / 62 ms; templeRing without poses (train median 0.028
-# units) 2 / 3 / 4 / 5 / 6x gave 0.39 / 0.33 / 0.26 / 0.20 / 0.20 mm in the GT's metres. A fixed 1.5 (the default
-# scene's metres) took in most of templeRing's map.
+# Measured (docs/guided.md, "The automatic radius"): default scene (train median 0.43 m, sift 2.00 cm) 3 / 4x gave
+# 2.79 / 2.61 cm at 207 / 227 ms per query (1.5 / 2 / 5x: 4.0 / 3.8 / 2.7 cm, an earlier extractor); templeRing
+# without poses (train median 0.028 units, sift 0.15 mm) 3 / 4x gave 0.83 / 0.66 mm, 5-6x about 0.46 mm at
+# +10-20 ms of matching. The fixed 1.5 of before (the default scene's metres) took in most of templeRing's map.
 AUTO_FACTOR = 4.0
 
 
