@@ -164,6 +164,11 @@ def test_bench_json_reduced(tiny_scene, tiny_ckpt):
     assert b["network_ms"]["tiny"]["params"] > 0
     assert b["localize_ms_per_query"] > 0 and b["reselect_ms"] > 0
     assert b["localize"]["n_queries"] == 1 and b["localize_ms_per_query"] == b["localize"]["localize_ms_per_query"]
+    matching = b["localize"]["matching"]  # the tiny scene has a mapping database: sift, its OpenCV twin, guided
+    assert list(matching) == ["sift", "sift_opencv", "guided"]
+    assert {"extract", "match", "pnp", "total"} <= set(matching["sift"]["median_ms"])
+    assert {"network", "extract", "candidates", "match", "total"} <= set(matching["guided"]["median_ms"])
+    assert matching["guided"]["median_ms"]["network"] > 0 and matching["guided"]["median_matches"] > 0
     bad = run_cli("bench", "--networks", "nope")
     assert bad.returncode == 2 and "nope" in bad.stderr and "Traceback" not in bad.stderr
 

@@ -254,6 +254,11 @@ class Localizer:
 
         return self._cache.get_or_compute(name, compute)
 
+    def clear_caches(self) -> None:
+        """Forget every query's network outputs, SIFT features and matches (what a benchmark starts each from)."""
+        for cache in (self._cache, self._features, self._sift_cache):
+            cache.clear()
+
     def _tune_threads(self) -> None:
         """On the CPU, the torch threads follow the cores other processes leave free, re-chosen every
         ``THREADS_EVERY`` forwards: the default network took 35 ms on 2 threads and 64 ms on 1 with the machine idle,

@@ -127,8 +127,9 @@ def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -
 
         localize_prediction(predict(loc.model, scene.load_rgb(name), device=loc.device), cam, sel, pnp)
         query.append((time.perf_counter() - t0) * 1e3)
+    matching = bench_matching(loc, names)
     return {
-        "scene": str(scene_dir), "checkpoint": str(ckpt), "n_queries": len(names),
+        "scene": str(scene_dir), "checkpoint": str(ckpt), "n_queries": len(names), "matching": matching,
         "localize_ms_per_query": float(np.median(total)),
         "query_ms": float(np.median(query)),
         "network_ms_per_query": float(np.median(network)),
@@ -136,6 +137,37 @@ def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -
         "pnp_ms_pixselect": float(np.median(sel_pnp)),
         "pnp_ms_dense": float(np.median(dense_pnp)),
     }
+
+
+# The matching strategies side by side: COLMAP's extraction as the map (the anchor), OpenCV's, and guided.
+MATCHING = {"sift": {"strategy": "sift"}, "sift_opencv": {"strategy": "sift", "sift_extractor": "opencv"},
+            "guided": {"strategy": "guided"}}
+
+
+def bench_matching(loc, names: list[str]) -> dict[str, Any] | None:
+    """Per query, each matching strategy in turn from nothing cached (its own network pass and extraction), so that
+    the machine's drift (2x within an hour on the 2-core machine) hits all alike; None without a mapping database."""
+    from pixviz.core.selection import SelectConfig
+
+    sets = {k: SelectConfig(**v) for k, v in MATCHING.items() if v["strategy"] in loc.strategies()}
+    if "sift" not in sets:
+        return None
+    pnp = PnPConfig()
+    for sel in sets.values():  # warm-up: the map's descriptors, FLANN, the candidate index, the automatic radius
+        loc.localize(names[0], sel, pnp)
+    rows: dict[str, list] = {k: [] for k in sets}
+    for name in progress.bar(names, desc="bench: matching", unit="img"):
+        for label, sel in sets.items():
+            loc.clear_caches()
+            r = loc.localize(name, sel, pnp)
+            rows[label].append(r)
+    out = {}
+    for label, rs in rows.items():
+        stages = sorted({k for r in rs for k in r.timings})
+        out[label] = {"median_t_err": float(np.median([r.t_err for r in rs])),
+                      "median_matches": float(np.median([r.n_keypoints for r in rs])),
+                      "median_ms": {k: float(np.median([r.timings.get(k, 0.0) for r in rs])) for k in stages}}
+    return out
 
 
 def main(*, scene: Path | None = None, ckpt: Path | None = None, device: str = "auto", repeats: int = 20,
@@ -187,6 +219,20 @@ def format_report(b: dict[str, Any]) -> str:
                   f"  re-selection on cached outputs {loc['reselect_ms']:.2f} ms",
                   f"  PnP: pixselect {loc['pnp_ms_pixselect']:.2f} ms, dense {loc['pnp_ms_dense']:.2f} ms "
                   f"({loc['pnp_ms_dense'] / max(loc['pnp_ms_pixselect'], 1e-9):.1f}x)"]
+        lines += _matching_lines(loc.get("matching"))
     else:
         lines.append(f"localize: {loc}")
     return "\n".join(lines)
+
+
+def _matching_lines(m: dict[str, Any] | None) -> list[str]:
+    if not m:
+        return ["  matching strategies: skipped (the scene has no mapping database)"]
+    lines = ["matching strategies (interleaved per query, each from nothing cached): median t, matches, ms"]
+    base = m["sift"]["median_ms"]["total"]
+    for label, row in m.items():
+        ms = row["median_ms"]
+        stages = ", ".join(f"{k} {ms[k]:.0f}" for k in ("network", "extract", "candidates", "match", "pnp") if k in ms)
+        lines.append(f"  {label:<12} {row['median_t_err']:.4g} {row['median_matches']:6.0f} {ms['total']:8.1f} ms "
+                     f"({ms['total'] / max(base, 1e-9):.2f}x sift; {stages})")
+    return lines
