@@ -6,7 +6,7 @@ import numpy as np
 import pycolmap
 import pytest
 
-from pixviz.core.localizer import Prediction, QueryGT, localize_prediction
+from pixviz.core.localizer import Localizer, Prediction, QueryGT, localize_prediction
 from pixviz.core.pnp import PnPConfig
 from pixviz.core.selection import SelectConfig
 from pixviz.data.geometry import Pose, unproject
@@ -242,3 +242,14 @@ def test_cpu_forwards_follow_the_cores_other_processes_leave(tiny_scene, monkeyp
     for name in scene.names[:4]:
         untuned.prediction(name)
     assert set_to == [1, 1, 1]
+
+
+def test_a_localizer_leaves_numpy_one_blas_thread(tiny_scene):
+    """numpy's spinning OpenBLAS threads slowed the torch forward after a product 2-3x (pixviz.util.cpu_threads)."""
+    from threadpoolctl import threadpool_info
+
+    from pixviz.data.scene import load_scene
+
+    Localizer(load_scene(tiny_scene), model=None)
+    blas = [p for p in threadpool_info() if p["user_api"] == "blas"]
+    assert blas and all(p["num_threads"] == 1 for p in blas)

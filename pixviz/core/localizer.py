@@ -229,6 +229,9 @@ class Localizer:
         self._forwards = 0
         self._candidates: dict[str, object] = {}
         self._prior_error: float | None = None
+        from pixviz.util.cpu_threads import quiet_blas
+
+        quiet_blas()  # numpy's spinning BLAS threads slowed the next CPU forward 2-3x (see quiet_blas)
 
     @property
     def has_network(self) -> bool:

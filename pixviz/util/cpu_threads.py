@@ -68,3 +68,20 @@ class ThreadTuner:
 def auto_threads(local_world: int = 1) -> int:
     """A one-off :class:`ThreadTuner` choice (samples the machine for 0.3 s)."""
     return ThreadTuner(local_world).initial()
+
+
+_BLAS_LIMITER = None
+
+
+def quiet_blas() -> None:
+    """One BLAS (OpenBLAS) thread for numpy in this process, from now on.
+
+    numpy's OpenBLAS threads keep spinning after a product, and a torch forward that follows competes with them:
+    the templeRing network took 50 ms after nothing and 114-160 ms after ten 32 x 128 x 5000 products (even 50 ms
+    later); with one BLAS thread 65-67 ms either way. The guided strategy's matching runs such products between
+    forwards (its network took 104-171 ms per query in a pass against 62 ms alone)."""
+    global _BLAS_LIMITER
+    if _BLAS_LIMITER is None:
+        from threadpoolctl import threadpool_limits
+
+        _BLAS_LIMITER = threadpool_limits(limits=1, user_api="blas")
