@@ -186,7 +186,9 @@ class _WithOracle(Localizer):
 def oracle_localizer(tiny_scene):
     scene = load_scene(tiny_scene)
     loc = _WithOracle(scene, model=None)
-    for n in scene.test_names + scene.train_names:  # train images too: the automatic radius is measured on them
+    train = scene.train_names
+    spread = train[:: max(1, len(train) // PRIOR_IMAGES)][:PRIOR_IMAGES]  # the automatic radius is measured on them
+    for n in scene.test_names + spread:
         loc._cache.put(n, depth_oracle(scene, n, stride=8, noise=0.1, seed=0, random_heat=False))
     return loc
 
