@@ -1,12 +1,15 @@
 """The ``guided`` strategy: the heatmap as a detector and the predicted coordinates as a prior for matching to the map.
 
 1. Keypoints: the query's SIFT keypoints, kept where the heatmap (bilinear at the keypoint) scores >= T, at most K
-   by score (the heatmap as the outlier filter the paper says it is).
+   by score (the heatmap as the outlier filter the paper says it is). By default SIFT runs only inside that region
+   (:func:`heat_mask`; the localizer passes it to the extractor).
 2. Candidates: the map's 3D points within ``radius`` of the keypoint's predicted scene coordinate (the network's
-   output cell holding the keypoint), from a KD-tree built once per scene; no candidate, no match.
+   output cell holding the keypoint), from a KD-tree built once per scene; no candidate, no match. The radius is
+   the setting's or :func:`auto_radius` of the prior's measured error (:func:`prior_errors`).
 3. The keypoint's descriptor against those candidates only: each candidate point's distance is its nearest
-   observation's; the ratio test runs between the two nearest *points* (a lone candidate passes), one match per 3D
-   point (the most distinctive); then PnP-RANSAC with the configured backend.
+   observation's (one observation per point with :func:`mean_descriptors`); the ratio test runs between the two
+   nearest *points* (a lone candidate passes), one match per 3D point (the most distinctive); then PnP-RANSAC with
+   the configured backend.
 
 Ablations (strategies of their own, so that one ``compare`` run shows what each half buys): ``guided_noheat`` keeps
 every SIFT keypoint (no heatmap filter, no K), ``guided_noprior`` matches the kept keypoints against the whole map
