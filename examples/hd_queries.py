@@ -5,12 +5,13 @@ mapping database stay, so a checkpoint of SCENE still loads.
     .venv/bin/python examples/hd_queries.py /tmp/pv/default /tmp/pv/hd [--width 1920 --height 1440 --every 5]
     .venv/bin/pixviz compare /tmp/pv/hd examples/pixselect_default_cpu.pt --sets sift,guided --sift-max-size 960
 
-docs/guided.md ("Full-HD queries") has what this measured. SCENE must be `pixviz synth`'s default preset
-(`make demo` makes one); OUT is replaced.
+docs/guided.md ("Full-HD queries") has what this measured. SCENE must be made by `pixviz synth` (its
+synth.json says how; `make demo` makes the default one); OUT is replaced.
 """
 
 import argparse
 import dataclasses
+import json
 import os
 import shutil
 from pathlib import Path
@@ -19,8 +20,14 @@ import numpy as np
 
 from pixviz.data.scene import load_scene
 from pixviz.synth.cameras import make_camera
-from pixviz.synth.config import preset
-from pixviz.synth.generate import FrameRenderer, _write_png
+from pixviz.synth.config import SynthConfig
+from pixviz.synth.generate import META_FILE, FrameRenderer, _write_png
+
+
+def synth_config(scene_dir: Path) -> SynthConfig:
+    """The configuration ``pixviz synth`` made the scene with (its synth.json)."""
+    made = json.loads((scene_dir / META_FILE).read_text())["config"]
+    return SynthConfig(**{f.name: made[f.name] for f in dataclasses.fields(SynthConfig) if f.name in made})
 
 
 def link_train_parts(src: Path, dst: Path, test_dirs: set[str]) -> None:
@@ -71,13 +78,13 @@ def main() -> None:
     a.out.mkdir(parents=True)
     link_train_parts(a.scene, a.out, {n.split("/")[0] for n in scene.test_names})
     (a.out / "test.txt").write_text("".join(n + "\n" for n in test))
-    conf = dataclasses.replace(preset("default"), width=a.width, height=a.height)
+    conf = dataclasses.replace(synth_config(a.scene), width=a.width, height=a.height)
     frames = FrameRenderer(conf)
     index = {n: i for i, (n, _pose, _split) in enumerate(frames.items)}
     for n in test:
         pose, ref = frames.items[index[n]][1], scene.pose(n)
         if not (np.allclose(pose.R, ref.R, atol=1e-6) and np.allclose(pose.t, ref.t, atol=1e-5)):
-            raise SystemExit(f"{a.scene}: not the default preset's scene ({n} has another pose)")
+            raise SystemExit(f"{a.scene}: {n} has another pose than its synth.json makes")
         frame, _params = frames.render(index[n])
         _write_png(a.out / "images" / n, frame.rgb)
         depth = (a.out / "depth" / n).with_suffix(".npy")

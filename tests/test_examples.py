@@ -126,3 +126,28 @@ def test_score_vs_error_as_written(tiny_scene, tiny_ckpt):
     uv = {n: loc.prediction(n).uv_hw2.astype(int) for n in scene.test_names[::6]}
     with_depth = sum(int(np.isfinite(scene.depth(n)[p[..., 1], p[..., 0]]).sum()) for n, p in uv.items())
     assert len(counts) == 6 and sum(counts) == with_depth > 0, (counts, with_depth)
+
+
+def test_hd_queries_renders_the_test_views_again_at_another_size(tiny_scene, tmp_path):
+    """At the scene's own size the re-rendered queries are its images pixel for pixel (same poses, same noise); at
+    twice the size they keep the field of view, and a checkpoint of the scene still fits (same train images)."""
+    from PIL import Image
+
+    from pixviz.data.scene import load_scene
+
+    scene = load_scene(tiny_scene)
+    cam = scene.camera(scene.test_names[0])
+    same = tmp_path / "same"
+    _run("hd_queries.py", tiny_scene, same, "--width", cam.width, "--height", cam.height, "--every", 6)
+    again = load_scene(same)
+    assert again.test_names == scene.test_names[::6] and len(again.test_names) >= 2
+    for n in again.test_names:
+        assert np.array_equal(np.asarray(Image.open(same / "images" / n)), np.asarray(Image.open(tiny_scene / "images" / n)))
+    big = tmp_path / "big"
+    out = _run("hd_queries.py", tiny_scene, big, "--width", 2 * cam.width, "--height", 2 * cam.height, "--every", 6)
+    hd = load_scene(big)
+    assert f"{len(hd.test_names)} queries at {2 * cam.width} x {2 * cam.height}" in out
+    q = hd.camera(hd.test_names[0])
+    assert (q.width, q.height) == (2 * cam.width, 2 * cam.height) and np.isclose(q.focal_length_x, 2 * cam.focal_length_x)
+    assert np.asarray(Image.open(big / "images" / hd.test_names[0])).shape[:2] == (2 * cam.height, 2 * cam.width)
+    assert hd.fingerprint() == scene.fingerprint() and hd.camera(hd.train_names[0]).width == cam.width
