@@ -26,9 +26,9 @@ from pixviz.util.errors import PixvizError
 _logger = logging.getLogger(__name__)
 
 Extractor = Literal["colmap", "opencv"]
-# OpenCV's contrast threshold that equals COLMAP's peak threshold (0.02 / 3 scales per octave on the DoG; OpenCV
-# divides its 0.04 default by the 3 layers and halves it): 1817 keypoints per default-scene query against COLMAP's
-# 1961, where OpenCV's default 0.04 found 1047.
+# OpenCV's contrast threshold that equals COLMAP's: COLMAP keeps DoG extrema above peak_threshold / octave
+# resolution = 0.02 / 3, OpenCV above contrastThreshold / nOctaveLayers (3). 1817 keypoints per default-scene query
+# against COLMAP's 1961, where OpenCV's default 0.04 found 1047.
 OPENCV_CONTRAST = 0.02
 
 
@@ -191,8 +191,9 @@ def opencv_sift(gray_HW: np.ndarray, *, max_features: int = 8192, mask_HW: np.nd
     L1-normalize, square root) and stores ``min(255, round(512 x))``. Computed at COLMAP's own keypoints, OpenCV's
     descriptors so converted have a median cosine of 0.997 with COLMAP's (tests/test_sift.py checks the
     agreement through matching). A mask (non-zero: wanted) drops keypoints before their descriptors are computed.
-    On 640 x 480 default-scene queries, side by side: 130 ms on 2 threads against COLMAP's 587 ms (1119 against
-    653 keypoints on those frames); with the heatmap's mask (7% of the image) 153 against 207 ms (another run).
+    On 640 x 480 default-scene frames, side by side: 130 ms on 2 threads against COLMAP's 587 ms (1817 against
+    1961 keypoints per test query, medians); with the heatmap's mask (7% of the image) 153 against 207 ms (another
+    run).
     """
     sift = cv2.SIFT_create(nfeatures=int(max_features), contrastThreshold=OPENCV_CONTRAST, enable_precise_upscale=True)
     kps, desc = sift.detectAndCompute(np.ascontiguousarray(gray_HW), mask_HW)
