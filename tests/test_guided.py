@@ -200,10 +200,8 @@ def test_the_automatic_radius_is_a_multiple_of_the_priors_median_error_on_the_tr
     assert len(spread) == PRIOR_IMAGES < len(names)
     errs = []
     for name in spread:
-        img = loc.scene.image(name)
-        obs = [p for p in img.points2D if p.has_point3D()]
-        xyz = np.array([loc.scene.reconstruction.points3D[p.point3D_id].xyz for p in obs])
-        errs.append(prior_errors(loc.prediction(name), np.array([p.xy for p in obs]), xyz))
+        uv, xyz, _ids = loc.scene.observations(name)
+        errs.append(prior_errors(loc.prediction(name), uv, xyz))
     expected = AUTO_FACTOR * np.median(np.concatenate(errs))
     assert expected > 0
     assert loc.guided_radius(SelectConfig()) == pytest.approx(expected)

@@ -42,8 +42,8 @@ def mean_descriptors(sift_map: SiftMap) -> SiftMap:
     """One descriptor per 3D point: the mean of its observations', scaled to a COLMAP descriptor's length (512).
 
     The default scene's map has 11.3 observations per point (288502 for 25583 points); matching against every
-    observation cost the candidate matching 6x the time (205 against 35 ms per query, radius 1.5) for 2.56
-    against 2.65 cm (docs/guided.md)."""
+    observation cost the candidate matching 6x the time (200 against 33 ms per query, the automatic radius) for
+    2.14 against 2.61 cm (docs/guided.md)."""
     ids, first, inv = np.unique(sift_map.point_ids_M, return_index=True, return_inverse=True)
     mean = np.zeros((len(ids), sift_map.descriptors_MD.shape[1]))
     np.add.at(mean, inv, sift_map.descriptors_MD)

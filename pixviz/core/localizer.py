@@ -198,9 +198,8 @@ def _feature_key(name: str, sel: SelectConfig) -> tuple:
     or the guided strategies'), and the heatmap threshold when only the kept keypoints are extracted (else None)."""
     if sel.strategy == "sift":
         return name, sel.sift_max_size, sel.sift_first_octave, sel.sift_extractor, None
-    masked = sel.guided_extract == "kept" and sel.strategy != "guided_noheat"
     return (name, sel.sift_max_size, sel.sift_first_octave, sel.guided_extractor,
-            float(sel.guided_threshold) if masked else None)
+            float(sel.guided_threshold) if sel.extracts_kept_only else None)
 
 
 class Localizer:
@@ -367,14 +366,10 @@ class Localizer:
             step = max(1, len(names) // PRIOR_IMAGES)
             errs = []
             for name in names[::step][:PRIOR_IMAGES]:
-                img = self.scene.image(name)
-                obs = [p for p in img.points2D if p.has_point3D()]
-                if not obs:
-                    continue
-                uv = np.array([p.xy for p in obs], dtype=np.float64)
-                xyz = np.array([self.scene.reconstruction.points3D[int(p.point3D_id)].xyz for p in obs])
-                errs.append(prior_errors(self.prediction(name), uv, xyz))
-            if not errs or not sum(len(e) for e in errs):
+                uv, xyz, _ids = self.scene.observations(name)
+                if len(uv):
+                    errs.append(prior_errors(self.prediction(name), uv, xyz))
+            if not errs:
                 raise PixvizError("the map's train images have no 3D points to measure the guided radius on; "
                                   "set --guided-radius", path=self.scene.root)
             self._prior_error = float(np.median(np.concatenate(errs)))

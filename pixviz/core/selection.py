@@ -54,7 +54,7 @@ class SelectConfig:
     guided_descriptors: Literal["mean", "all"] = field(default="mean", metadata={
         "help": "a map point's descriptor for guided matching: its observations' mean, or each observation's"})
     # Query SIFT extraction: COLMAP's (pycolmap, as the map was made) or OpenCV's (the same descriptors once
-    # root-normalized, 4x faster: 73 against 352 ms on a 640 x 480 query): sift_extractor for the `sift`
+    # root-normalized; 130 against 587 ms on 640 x 480 frames, one process): sift_extractor for the `sift`
     # strategy (the classical anchor keeps COLMAP's), guided_extractor for the guided ones.
     sift_extractor: Literal["colmap", "opencv"] = field(default="colmap", metadata={
         "help": "the sift strategy's query SIFT: COLMAP's (as the map) or OpenCV's (the same descriptors, faster)"})
@@ -68,6 +68,12 @@ class SelectConfig:
     # max_image_size); sift_first_octave -1 (COLMAP's default, what mapping uses) doubles the image first.
     sift_max_size: int = 1600
     sift_first_octave: int = -1
+
+    @property
+    def extracts_kept_only(self) -> bool:
+        """Whether the query's SIFT runs only where the heatmap keeps (a guided strategy with the heatmap filter and
+        ``guided_extract`` "kept")."""
+        return self.strategy in ("guided", "guided_noprior") and self.guided_extract == "kept"
 
 
 def nms_maxima(heatmap_hw: np.ndarray, radius: int) -> np.ndarray:

@@ -29,8 +29,8 @@ def guided_stage(r: QueryResult) -> str | None:
         return None
     s = r.select
     if g["kept"] < MIN_POINTS:
-        where = (f"SIFT ran only where it scores >= {s.guided_threshold}" if s.guided_extract == "kept"
-                 and s.strategy != "guided_noheat" else f"of {g['sift_keypoints']}, threshold {s.guided_threshold}")
+        where = (f"SIFT ran only where it scores >= {s.guided_threshold}" if s.extracts_kept_only
+                 else f"of {g['sift_keypoints']}, threshold {s.guided_threshold}")
         return (f"the heatmap kept {g['kept']} SIFT keypoints ({where}): lower the threshold, or the network "
                 "finds this view unreliable")
     if g["with_candidates"] < MIN_POINTS:
