@@ -90,6 +90,43 @@ def test_the_vectorized_ratio_test_equals_the_plain_one():
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]) and np.allclose(got[2], want[2])
 
 
+def test_the_k_nearest_candidates_match_as_the_plain_ratio_test_on_them():
+    """``guided_candidates`` k: each keypoint's candidates are its k points nearest the predicted coordinate within
+    the radius; the fixed-size matcher gives what the plain ratio test gives on exactly those."""
+    from pixviz.core.guided import _match_nearest
+
+    rng = np.random.default_rng(2)
+    n_points = 400
+    xyz = rng.uniform(-5, 5, (n_points, 3))
+    index = CandidateIndex(_map(xyz, rng.uniform(0, 100, (n_points, 128)), obs_per_point=3), "mean")
+    source = rng.integers(0, n_points, 300)  # each keypoint sees a point, predicted 0.3 m off on each axis
+    desc = (index.map.descriptors_MD[source] + rng.normal(0, 25, (300, 128))).astype(np.float32)
+    kept = np.arange(0, 600, 2)  # feature indices, not positions
+    desc_FD = np.zeros((600, 128), np.float32)
+    desc_FD[kept] = desc
+    queries = xyz[source] + rng.normal(0, 0.3, (300, 3))
+    queries[-10:] = 50.0  # the last 10 far from every point
+    for k in (1, 2, 8):
+        nn, valid = index.nearest(queries, 1.5, k)
+        dist = np.linalg.norm(queries[:, None] - index.xyz_P3[None], axis=2)
+        cands = [[int(p) for p in np.argsort(row)[:k] if row[p] <= 1.5] for row in dist]  # by hand
+        assert [sorted(c) for c in cands] == [sorted(r[v].tolist()) for r, v in zip(nn, valid)]
+        assert not valid[-10:].any() and valid[:, 0].sum() > 200
+        want = _match_one_by_one(kept, cands, desc_FD, index, 0.8)
+        got = _match_nearest(kept, nn, valid, desc_FD, index, 0.8)
+        assert len(want[0]) > 20 and set(want[0]).isdisjoint(kept[-10:])
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]) and np.allclose(got[2], want[2])
+    # through match_guided: k at least the points within the radius changes nothing
+    pred = _grid_prediction(15, 20, 8, np.ones((15, 20)), queries.reshape(15, 20, 3))  # a keypoint per cell
+    uv = pred.uv_hw2.reshape(-1, 2)
+    matcher = SiftMatcher(index.map)
+    plain = match_guided(pred, uv, desc, index, matcher, SelectConfig(strategy="guided"), radius=1.0)
+    capped = match_guided(pred, uv, desc, index, matcher, SelectConfig(strategy="guided", guided_candidates=400),
+                          radius=1.0)
+    assert len(plain.feature_idx_N) > 20 and plain.n_with_candidates == capped.n_with_candidates
+    assert np.array_equal(np.sort(plain.feature_idx_N), np.sort(capped.feature_idx_N))
+
+
 def _grid_prediction(h: int, w: int, stride: int, heat_hw: np.ndarray, coords_hw3: np.ndarray) -> Prediction:
     jj, ii = np.meshgrid(np.arange(w), np.arange(h))
     uv = np.stack([(jj + 0.5) * stride, (ii + 0.5) * stride], -1).astype(np.float64)
@@ -271,6 +308,10 @@ def test_the_viewer_offers_guided_with_live_controls_and_draws_its_keypoints(ora
         grey = (np.abs(panel.astype(int) - 150).sum(-1) == 0).sum()
         assert grey > (np.abs(plain.astype(int) - 150).sum(-1) == 0).sum()
         assert "SIFT kps / kept / with candidates / matched" in app.gui.diagnosis.content
+        app.set_settings(guided_candidates=1)  # one candidate each, the nearest: every match a lone one
+        r = app.results["A"]
+        assert r.select.guided_candidates == 1 and r.n_keypoints > 0
+        assert np.allclose(r.scores_N, 1.0)  # a match's score is 1 - its ratio; a lone candidate's is 1
         app.set_settings(strategy="pixselect")
         assert app.gui.controls_a.guided_radius.disabled and app.results["A"].features is None
     finally:

@@ -74,6 +74,21 @@ class CandidateIndex:
         return list(self.tree.query_ball_point(np.asarray(xyz_N3, dtype=np.float64), r=float(radius),
                                                return_sorted=False))
 
+    @property
+    def one_per_point(self) -> bool:
+        """Whether each point has one descriptor (``mean``): the fixed-size matching of :func:`_match_nearest`."""
+        return len(self.map.point_ids_M) == len(self.xyz_P3)
+
+    def nearest(self, xyz_N3: np.ndarray, radius: float, k: int) -> tuple[np.ndarray, np.ndarray]:
+        """Per query coordinate, the rows of its ``k`` nearest points within ``radius`` (N, k), and which are real
+        (a query with fewer than ``k`` within the radius has the rest marked False)."""
+        if not len(xyz_N3):
+            return np.zeros((0, k), np.int64), np.zeros((0, k), bool)
+        _, nn_Nk = self.tree.query(np.asarray(xyz_N3, dtype=np.float64), k=k, distance_upper_bound=float(radius))
+        nn_Nk = nn_Nk.reshape(len(xyz_N3), k)
+        valid_Nk = nn_Nk < len(self.xyz_P3)
+        return np.where(valid_Nk, nn_Nk, 0), valid_Nk
+
     def observations(self, points: list[int]) -> tuple[np.ndarray, np.ndarray]:
         """Observation rows of ``points`` and, for each, its position in ``points``."""
         pts = np.asarray(points, dtype=np.int64)
@@ -174,15 +189,53 @@ def match_guided(pred: Prediction, uv_F2: np.ndarray, desc_FD: np.ndarray, index
         return GuidedMatches(m["uv_N2"], m["xyz_N3"], m["scores_N"], m["feature_idx_N"], kept, heat_F, len(kept),
                              {"filter": (t1 - t0) * 1e3, "candidates": 0.0, "match": (t2 - t1) * 1e3})
     cells_K = cell_of(pred, uv_F2[kept])
-    cands = index.candidates(pred.coords_at(cells_K).astype(np.float64), radius)
-    t2 = time.perf_counter()
-    q, obs, score = _match_candidates(kept, cands, desc_FD, index, sel.guided_ratio, locality_K=cells_K)
+    xyz_K3 = pred.coords_at(cells_K).astype(np.float64)
+    k = int(sel.guided_candidates)
+    if k > 0 and index.one_per_point:
+        nn_Kk, valid_Kk = index.nearest(xyz_K3, radius, k)
+        n_with = int(valid_Kk[:, 0].sum())
+        t2 = time.perf_counter()
+        q, obs, score = _match_nearest(kept, nn_Kk, valid_Kk, desc_FD, index, sel.guided_ratio)
+    else:
+        if k > 0:  # every observation's descriptor: the k nearest points through the general matching
+            nn_Kk, valid_Kk = index.nearest(xyz_K3, radius, k)
+            cands = [row[ok].tolist() for row, ok in zip(nn_Kk, valid_Kk)]
+        else:
+            cands = index.candidates(xyz_K3, radius)
+        n_with = sum(1 for c in cands if c)
+        t2 = time.perf_counter()
+        q, obs, score = _match_candidates(kept, cands, desc_FD, index, sel.guided_ratio, locality_K=cells_K)
     q, obs, score = one_per_point(q, obs, score, index.map.point_ids_M)
     t3 = time.perf_counter()
     return GuidedMatches(uv_F2[q].reshape(-1, 2), index.map.xyz_M3[obs].reshape(-1, 3), score, q, kept, heat_F,
-                         sum(1 for c in cands if c),
+                         n_with,
                          # candidates: the coordinate head on the kept keypoints' cells, then the KD-tree
                          {"filter": (t1 - t0) * 1e3, "candidates": (t2 - t1) * 1e3, "match": (t3 - t2) * 1e3})
+
+
+def _match_nearest(kept: np.ndarray, nn_Kk: np.ndarray, valid_Kk: np.ndarray, desc_FD: np.ndarray,
+                   index: CandidateIndex, ratio: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_match_candidates` for one descriptor per point and a fixed number of candidates per keypoint: one
+    gather of the candidates' descriptors (K, k, 128) and one batched product, no loop."""
+    if not len(kept):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64)
+    a_KD = desc_FD[kept].astype(np.float32)
+    b_MD = index.map.descriptors_MD
+    b_KkD = b_MD[nn_Kk].astype(np.float32, copy=False)
+    d2_Kk = (a_KD * a_KD).sum(1)[:, None] + (b_KkD * b_KkD).sum(2) - 2.0 * np.einsum("kd,kjd->kj", a_KD, b_KkD)
+    d2_Kk = np.where(valid_Kk, np.maximum(d2_Kk, 0.0), np.inf)
+    if d2_Kk.shape[1] > 1:
+        two_K2 = np.argpartition(d2_Kk, 1, axis=1)[:, :2]  # the nearest first, then the second nearest
+        pair_K2 = np.take_along_axis(d2_Kk, two_K2, 1)
+    else:
+        two_K2 = np.zeros((len(kept), 2), np.int64)
+        pair_K2 = np.stack([d2_Kk[:, 0], np.full(len(kept), np.inf)], 1)
+    d1, dn = np.sqrt(pair_K2[:, 0]), np.sqrt(pair_K2[:, 1])
+    ok = np.isfinite(d1) & (d1 < ratio * dn)  # a lone candidate passes (dn = inf)
+    d1, dn = d1[ok], dn[ok]
+    score = np.where(np.isfinite(dn), 1.0 - d1 / np.where(np.isfinite(dn) & (dn > 0), dn, 1.0), 1.0)
+    best = nn_Kk[np.arange(len(kept)), two_K2[:, 0]]
+    return kept[ok].astype(np.int64), best[ok].astype(np.int64), score.astype(np.float64)
 
 
 def _match_candidates(kept: np.ndarray, cands: list[list[int]], desc_FD: np.ndarray, index: CandidateIndex,

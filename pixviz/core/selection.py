@@ -51,6 +51,9 @@ class SelectConfig:
     guided_radius: float = field(default=0.0, metadata={"help": "scene units; 0: automatic (4x the prior's median "
                                                                 "error on the map's train images)"})
     guided_ratio: float = 0.8
+    guided_candidates: int = field(default=0, metadata={
+        "help": "guided: at most this many candidate points per keypoint, the nearest to its predicted coordinate "
+                "(0: every point within the radius)"})
     guided_descriptors: Literal["mean", "all"] = field(default="mean", metadata={
         "help": "a map point's descriptor for guided matching: its observations' mean, or each observation's"})
     # Query SIFT extraction: COLMAP's (pycolmap, as the map was made) or OpenCV's (the same descriptors once

@@ -65,12 +65,16 @@ class SettingsControls:
                                                  "(4x the prior's median error on the map's train images)")
         self.guided_ratio = gui.add_slider("guided: ratio", 0.5, 1.0, 0.01, float(s.guided_ratio),
                                            hint="guided: ratio test between the two nearest candidate points")
+        self.guided_candidates = gui.add_slider("guided: candidates", 0, 512, 1,
+                                                int(min(max(s.guided_candidates, 0), 512)),
+                                                hint="guided: at most this many candidate points per keypoint, the "
+                                                     "nearest to its predicted coordinate (0: all within the radius)")
         self.guided_extract = gui.add_dropdown("guided: extract", ("kept", "all"), initial_value=s.guided_extract,
                                                hint="guided: SIFT only where the heatmap keeps (faster), or "
                                                     "everywhere (the image then shows the dropped keypoints, grey)")
         self.handles = [self.strategy, self.threshold, self.nms, self.max_kps, self.pnp, self.reproj, self.iterations,
                         self.guided_threshold, self.guided_max_kps, self.guided_radius, self.guided_ratio,
-                        self.guided_extract]
+                        self.guided_candidates, self.guided_extract]
         if on_change is not None:
             self.on_update(on_change)
         self.strategy.on_update(lambda _e: self._enable())
@@ -89,7 +93,7 @@ class SettingsControls:
         self.guided_threshold.disabled = self.guided_max_kps.disabled = st not in ("guided", "guided_noprior")
         self.guided_extract.disabled = st not in ("guided", "guided_noprior")
         self.guided_radius.disabled = st not in ("guided", "guided_noheat")
-        self.guided_ratio.disabled = st not in ("guided", "guided_noheat")
+        self.guided_ratio.disabled = self.guided_candidates.disabled = st not in ("guided", "guided_noheat")
 
     def read(self) -> Settings:
         """The settings as the handles hold them now (unvalidated: bad values give a failed result)."""
@@ -100,6 +104,7 @@ class SettingsControls:
                                   guided_max_kps=int(self.guided_max_kps.value),
                                   guided_radius=float(self.guided_radius.value),
                                   guided_ratio=float(self.guided_ratio.value),
+                                  guided_candidates=int(self.guided_candidates.value),
                                   guided_extract=str(self.guided_extract.value))
         pnp = dataclasses.replace(self._base.pnp, backend=str(self.pnp.value), reproj_threshold=float(self.reproj.value),
                                   iterations=int(self.iterations.value))
@@ -112,7 +117,8 @@ class SettingsControls:
                  "max_kps": self.max_kps, "pnp": self.pnp, "reproj_threshold": self.reproj,
                  "iterations": self.iterations, "guided_threshold": self.guided_threshold,
                  "guided_max_kps": self.guided_max_kps, "guided_radius": self.guided_radius,
-                 "guided_ratio": self.guided_ratio, "guided_extract": self.guided_extract}
+                 "guided_ratio": self.guided_ratio, "guided_candidates": self.guided_candidates,
+                 "guided_extract": self.guided_extract}
         for k, v in values.items():
             if k not in names:
                 raise KeyError(f"unknown setting {k!r}")
