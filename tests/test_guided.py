@@ -316,3 +316,19 @@ def test_the_viewer_offers_guided_with_live_controls_and_draws_its_keypoints(ora
         assert app.gui.controls_a.guided_radius.disabled and app.results["A"].features is None
     finally:
         app.stop()
+
+
+def test_every_guided_and_sift_setting_is_a_flag_of_the_localization_commands():
+    import argparse
+
+    from pixviz.commands.localize import add_localization_args, localization_config
+
+    p = argparse.ArgumentParser()
+    add_localization_args(p)
+    fields = [f.name for f in dataclasses.fields(SelectConfig) if f.name.startswith(("guided_", "sift_"))]
+    assert "guided_candidates" in fields
+    args = p.parse_args(["--guided-candidates", "48", "--guided-radius", "0.25", "--guided-extract", "all"])
+    sel = localization_config(args).select
+    assert (sel.guided_candidates, sel.guided_radius, sel.guided_extract) == (48, 0.25, "all")
+    flags = {a.dest for a in p._actions}
+    assert set(fields) <= flags, set(fields) - flags

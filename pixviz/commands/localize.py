@@ -8,8 +8,8 @@ from pathlib import Path
 from pixviz.util.cliargs import add_dataclass_args, dataclass_from_args
 
 SELECT_OPTIONS = ["strategy", "threshold", "nms", "max_kps", "high_threshold", "low_score", "low_band", "dense_count",
-                  "guided_threshold", "guided_max_kps", "guided_radius", "guided_ratio", "guided_descriptors",
-                  "guided_extract", "sift_extractor", "guided_extractor", "sift_max_size", "sift_first_octave"]
+                  "guided_threshold", "guided_max_kps", "guided_radius", "guided_ratio", "guided_candidates",
+                  "guided_descriptors", "guided_extract", "sift_extractor", "guided_extractor", "sift_max_size", "sift_first_octave"]
 PNP_OPTIONS = ["backend", "reproj_threshold", "iterations", "confidence", "refine"]
 
 
