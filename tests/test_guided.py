@@ -98,7 +98,8 @@ def test_the_k_nearest_candidates_match_as_the_plain_ratio_test_on_them():
     rng = np.random.default_rng(2)
     n_points = 400
     xyz = rng.uniform(-5, 5, (n_points, 3))
-    index = CandidateIndex(_map(xyz, rng.uniform(0, 100, (n_points, 128)), obs_per_point=3), "mean")
+    sift_map = _map(xyz, rng.uniform(0, 100, (n_points, 128)), obs_per_point=3)
+    index = CandidateIndex(sift_map, "mean")
     source = rng.integers(0, n_points, 300)  # each keypoint sees a point, predicted 0.3 m off on each axis
     desc = (index.map.descriptors_MD[source] + rng.normal(0, 25, (300, 128))).astype(np.float32)
     kept = np.arange(0, 600, 2)  # feature indices, not positions
@@ -125,6 +126,18 @@ def test_the_k_nearest_candidates_match_as_the_plain_ratio_test_on_them():
                           radius=1.0)
     assert len(plain.feature_idx_N) > 20 and plain.n_with_candidates == capped.n_with_candidates
     assert np.array_equal(np.sort(plain.feature_idx_N), np.sort(capped.feature_idx_N))
+    # every observation's descriptor: the cap goes through the general matching, the same rule
+    every = CandidateIndex(sift_map, "all")
+    plain = match_guided(pred, uv, desc, every, matcher, SelectConfig(strategy="guided"), radius=1.0)
+    capped = match_guided(pred, uv, desc, every, matcher, SelectConfig(strategy="guided", guided_candidates=400),
+                          radius=1.0)
+    one = match_guided(pred, uv, desc, every, matcher, SelectConfig(strategy="guided", guided_candidates=1),
+                       radius=1.0)
+    assert len(plain.feature_idx_N) > 20 and np.array_equal(plain.feature_idx_N, capped.feature_idx_N)
+    assert len(np.unique(one.xyz_N3, axis=0)) == len(one.xyz_N3)  # one match per point
+    nn1, valid1 = every.nearest(queries, 1.0, 1)
+    assert np.allclose(one.scores_N, 1.0)  # a lone candidate passes: one match per distinct nearest point
+    assert len(one.feature_idx_N) == len(np.unique(nn1[valid1])) > len(np.unique(plain.xyz_N3, axis=0)) / 2
 
 
 def _grid_prediction(h: int, w: int, stride: int, heat_hw: np.ndarray, coords_hw3: np.ndarray) -> Prediction:
