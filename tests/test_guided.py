@@ -140,6 +140,32 @@ def test_the_k_nearest_candidates_match_as_the_plain_ratio_test_on_them():
     assert len(one.feature_idx_N) == len(np.unique(nn1[valid1])) > len(np.unique(plain.xyz_N3, axis=0)) / 2
 
 
+def test_the_dense_matching_equals_the_candidate_lists_and_runs_where_candidates_are_many():
+    """One descriptor per point and candidates making up much of the map: every kept keypoint against every point,
+    masked to the radius, gives the matches of the KD-tree's lists."""
+    from pixviz.core.guided import DENSE_FRACTION, _match_candidates, _match_dense
+
+    rng = np.random.default_rng(3)
+    n_points = 500
+    xyz = rng.uniform(-5, 5, (n_points, 3)) + [40.0, -30.0, 20.0]  # away from the origin: the centring matters
+    sift_map = _map(xyz, rng.uniform(0, 100, (n_points, 128)), obs_per_point=3)
+    index = CandidateIndex(sift_map, "mean")
+    source = rng.integers(0, n_points, 600)
+    desc = (index.map.descriptors_MD[source] + rng.normal(0, 25, (600, 128))).astype(np.float32)
+    queries = xyz[source] + rng.normal(0, 0.8, (600, 3))
+    queries[-20:] = 500.0  # nothing near
+    kept = np.arange(600)
+    for radius in (0.7, 2.0, 4.0):
+        want = _match_candidates(kept, index.candidates(queries, radius), desc, index, 0.8)
+        got = _match_dense(kept, queries, desc, index, radius, 0.8, chunk=77)
+        assert len(want[0]) > 30 and got[3] == sum(1 for c in index.candidates(queries, radius) if c)
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]) and np.allclose(got[2], want[2])
+    # the rule: dense where a point's neighbours within the radius are at least DENSE_FRACTION of the map
+    assert not index.dense_pays(0.7) and index.dense_pays(4.0)
+    assert index.typical_candidates(4.0) >= DENSE_FRACTION * n_points > index.typical_candidates(0.7)
+    assert not CandidateIndex(sift_map, "all").dense_pays(4.0)  # every observation: the lists' matching
+
+
 def _grid_prediction(h: int, w: int, stride: int, heat_hw: np.ndarray, coords_hw3: np.ndarray) -> Prediction:
     jj, ii = np.meshgrid(np.arange(w), np.arange(h))
     uv = np.stack([(jj + 0.5) * stride, (ii + 0.5) * stride], -1).astype(np.float64)

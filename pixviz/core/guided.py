@@ -9,7 +9,9 @@
 3. The keypoint's descriptor against those candidates only: each candidate point's distance is its nearest
    observation's (one observation per point with :func:`mean_descriptors`); the ratio test runs between the two
    nearest *points* (a lone candidate passes), one match per 3D point (the most distinctive); then PnP-RANSAC with
-   the configured backend.
+   the configured backend. Where a keypoint's candidates are much of the map (a loose prior against a small map)
+   the same matches come cheaper from every keypoint against every point, masked to the radius (:func:`_match_dense`);
+   ``guided_candidates`` k > 0 keeps only each keypoint's k nearest candidates (:func:`_match_nearest`).
 
 Ablations (strategies of their own, so that one ``compare`` run shows what each half buys): ``guided_noheat`` keeps
 every SIFT keypoint (no heatmap filter, no K), ``guided_noprior`` matches the kept keypoints against the whole map
@@ -64,6 +66,12 @@ class CandidateIndex:
         self.obs_order_M = np.argsort(point_M, kind="stable")  # observations grouped by point
         self.obs_start_P1 = np.searchsorted(point_M[self.obs_order_M], np.arange(len(ids) + 1))
         self.tree = cKDTree(self.xyz_P3)
+        # for the dense matching (:func:`_match_dense`): the points centred, in float32 (squared distances then
+        # off by ~1e-4 of the radius's square at the default scene's 50 m from its centre)
+        self._centre_3 = self.xyz_P3.mean(0) if len(self.xyz_P3) else np.zeros(3)
+        self._centred_P3 = (self.xyz_P3 - self._centre_3).astype(np.float32)
+        self._sq_P = (self._centred_P3.astype(np.float64) ** 2).sum(1).astype(np.float32)
+        self._typical: dict[float, float] = {}
 
     def candidates(self, xyz_N3: np.ndarray, radius: float) -> list[list[int]]:
         """Per query coordinate, the rows of the points within ``radius`` (scene units)."""
@@ -78,6 +86,27 @@ class CandidateIndex:
     def one_per_point(self) -> bool:
         """Whether each point has one descriptor (``mean``): the fixed-size matching of :func:`_match_nearest`."""
         return len(self.map.point_ids_M) == len(self.xyz_P3)
+
+    def typical_candidates(self, radius: float) -> float:
+        """The median number of map points within ``radius`` of a map point (256 spread over the map; once per
+        radius): about how many candidates a keypoint whose prediction lies on the map's surfaces gets."""
+        radius = float(radius)
+        if radius not in self._typical:
+            sample = self.xyz_P3[:: max(1, len(self.xyz_P3) // 256)]
+            counts = self.tree.query_ball_point(sample, r=radius, return_length=True) if len(sample) else [0]
+            self._typical[radius] = float(np.median(counts))
+        return self._typical[radius]
+
+    def dense_pays(self, radius: float) -> bool:
+        """Whether matching every kept keypoint against every map point (masked to the radius) is cheaper than the
+        KD-tree's candidate lists: when a keypoint's candidates are at least ``DENSE_FRACTION`` of the map."""
+        return self.one_per_point and self.typical_candidates(radius) >= DENSE_FRACTION * len(self.xyz_P3)
+
+    def near_mask(self, xyz_N3: np.ndarray, radius: float) -> np.ndarray:
+        """(N, P) bool: the points within ``radius`` of each coordinate (what :meth:`candidates` lists)."""
+        x_N3 = (np.asarray(xyz_N3, dtype=np.float64) - self._centre_3).astype(np.float32)
+        d2_NP = (x_N3 * x_N3).sum(1)[:, None] + self._sq_P[None, :] - 2.0 * (x_N3 @ self._centred_P3.T)
+        return d2_NP <= np.float32(radius) ** 2
 
     def nearest(self, xyz_N3: np.ndarray, radius: float, k: int) -> tuple[np.ndarray, np.ndarray]:
         """Per query coordinate, the rows of its ``k`` nearest points within ``radius`` (N, k), and which are real
@@ -191,7 +220,10 @@ def match_guided(pred: Prediction, uv_F2: np.ndarray, desc_FD: np.ndarray, index
     cells_K = cell_of(pred, uv_F2[kept])
     xyz_K3 = pred.coords_at(cells_K).astype(np.float64)
     k = int(sel.guided_candidates)
-    if k > 0 and index.one_per_point:
+    if k <= 0 and index.dense_pays(radius):
+        q, obs, score, n_with, near_ms = _match_dense(kept, xyz_K3, desc_FD, index, radius, sel.guided_ratio)
+        t2 = t1 + near_ms / 1e3  # the radius test's share, reported as the candidates' stage
+    elif k > 0 and index.one_per_point:
         nn_Kk, valid_Kk = index.nearest(xyz_K3, radius, k)
         n_with = int(valid_Kk[:, 0].sum())
         t2 = time.perf_counter()
@@ -211,6 +243,50 @@ def match_guided(pred: Prediction, uv_F2: np.ndarray, desc_FD: np.ndarray, index
                          n_with,
                          # candidates: the coordinate head on the kept keypoints' cells, then the KD-tree
                          {"filter": (t1 - t0) * 1e3, "candidates": (t2 - t1) * 1e3, "match": (t3 - t2) * 1e3})
+
+
+# The dense matching costs 11-25 ns per (kept keypoint, map point), the candidate lists 0.55-0.66 us per (keypoint,
+# candidate) pair: dense pays from candidates = 1/26-1/60 of the map. Measured, candidates + matching per query (the
+# same matches either way; this 2-core machine, one process each): templeRing posed (a keypoint's candidates 1/5 of
+# the 6049 points) 30 against 140 ms; templeRing unposed (1/31 of 7419) 23 against 28; the default scene (1/126 of
+# 25583) 96 against 57.
+DENSE_FRACTION = 1 / 40
+
+
+def _match_dense(kept: np.ndarray, xyz_K3: np.ndarray, desc_FD: np.ndarray, index: CandidateIndex, radius: float,
+                 ratio: float, *, chunk: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, float]:
+    """:func:`_match_candidates` for one descriptor per point without candidate lists: per chunk of kept keypoints,
+    the radius test against every point, then one product against the points any of them has as a candidate.
+    Returns (feature index, point row, 1 - ratio, keypoints with a candidate, the radius test's ms)."""
+    b_PD = index.map.descriptors_MD
+    q, best, score, n_with, near_s = [], [], [], 0, 0.0
+    for i in range(0, len(kept), chunk):
+        t0 = time.perf_counter()
+        near_CP = index.near_mask(xyz_K3[i:i + chunk], radius)
+        cols = np.flatnonzero(near_CP.any(0))
+        near_CP = near_CP[:, cols]
+        near_s += time.perf_counter() - t0
+        n_with += int(near_CP.any(1).sum())
+        a_CD = desc_FD[kept[i:i + chunk]].astype(np.float32)
+        b_UD = b_PD[cols].astype(np.float32, copy=False)
+        d2_CU = (a_CD * a_CD).sum(1)[:, None] + (b_UD * b_UD).sum(1)[None, :] - 2.0 * (a_CD @ b_UD.T)
+        d2_CU[~near_CP] = np.inf
+        rows = np.arange(len(a_CD))
+        j1 = np.argmin(d2_CU, 1) if len(cols) else np.zeros(len(a_CD), np.int64)
+        m1 = d2_CU[rows, j1] if len(cols) else np.full(len(a_CD), np.inf)
+        if len(cols):
+            d2_CU[rows, j1] = np.inf
+        m2 = d2_CU.min(1) if len(cols) > 1 else np.full(len(a_CD), np.inf)
+        d1, dn = np.sqrt(np.maximum(m1, 0.0)), np.sqrt(np.maximum(m2, 0.0))
+        ok = np.isfinite(d1) & (d1 < ratio * dn)  # a lone candidate passes (dn = inf)
+        d1, dn = d1[ok], dn[ok]
+        q.append(kept[i:i + chunk][ok])
+        best.append(cols[j1[ok]] if len(cols) else np.zeros(0, np.int64))
+        score.append(np.where(np.isfinite(dn), 1.0 - d1 / np.where(np.isfinite(dn) & (dn > 0), dn, 1.0), 1.0))
+    if not q:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64), 0, 0.0
+    return (np.concatenate(q).astype(np.int64), np.concatenate(best).astype(np.int64),
+            np.concatenate(score).astype(np.float64), n_with, near_s * 1e3)
 
 
 def _match_nearest(kept: np.ndarray, nn_Kk: np.ndarray, valid_Kk: np.ndarray, desc_FD: np.ndarray,
