@@ -83,7 +83,7 @@ class CandidateIndex:
                                                return_sorted=False))
 
     @property
-    def one_per_point(self) -> bool:
+    def single_descriptor(self) -> bool:
         """Whether each point has one descriptor (``mean``): the fixed-size matching of :func:`_match_nearest`."""
         return len(self.map.point_ids_M) == len(self.xyz_P3)
 
@@ -100,7 +100,7 @@ class CandidateIndex:
     def dense_pays(self, radius: float) -> bool:
         """Whether matching every kept keypoint against every map point (masked to the radius) is cheaper than the
         KD-tree's candidate lists: when a keypoint's candidates are at least ``DENSE_FRACTION`` of the map."""
-        return self.one_per_point and self.typical_candidates(radius) >= DENSE_FRACTION * len(self.xyz_P3)
+        return self.single_descriptor and self.typical_candidates(radius) >= DENSE_FRACTION * len(self.xyz_P3)
 
     def near_mask(self, xyz_N3: np.ndarray, radius: float) -> np.ndarray:
         """(N, P) bool: the points within ``radius`` of each coordinate (what :meth:`candidates` lists)."""
@@ -223,7 +223,7 @@ def match_guided(pred: Prediction, uv_F2: np.ndarray, desc_FD: np.ndarray, index
     if k <= 0 and index.dense_pays(radius):
         q, obs, score, n_with, near_ms = _match_dense(kept, xyz_K3, desc_FD, index, radius, sel.guided_ratio)
         t2 = t1 + near_ms / 1e3  # the radius test's share, reported as the candidates' stage
-    elif k > 0 and index.one_per_point:
+    elif k > 0 and index.single_descriptor:
         nn_Kk, valid_Kk = index.nearest(xyz_K3, radius, k)
         n_with = int(valid_Kk[:, 0].sum())
         t2 = time.perf_counter()
@@ -267,22 +267,20 @@ def _match_dense(kept: np.ndarray, xyz_K3: np.ndarray, desc_FD: np.ndarray, inde
         near_CP = near_CP[:, cols]
         near_s += time.perf_counter() - t0
         n_with += int(near_CP.any(1).sum())
+        if not len(cols):
+            continue
         a_CD = desc_FD[kept[i:i + chunk]].astype(np.float32)
         b_UD = b_PD[cols].astype(np.float32, copy=False)
         d2_CU = (a_CD * a_CD).sum(1)[:, None] + (b_UD * b_UD).sum(1)[None, :] - 2.0 * (a_CD @ b_UD.T)
         d2_CU[~near_CP] = np.inf
         rows = np.arange(len(a_CD))
-        j1 = np.argmin(d2_CU, 1) if len(cols) else np.zeros(len(a_CD), np.int64)
-        m1 = d2_CU[rows, j1] if len(cols) else np.full(len(a_CD), np.inf)
-        if len(cols):
-            d2_CU[rows, j1] = np.inf
-        m2 = d2_CU.min(1) if len(cols) > 1 else np.full(len(a_CD), np.inf)
-        d1, dn = np.sqrt(np.maximum(m1, 0.0)), np.sqrt(np.maximum(m2, 0.0))
-        ok = np.isfinite(d1) & (d1 < ratio * dn)  # a lone candidate passes (dn = inf)
-        d1, dn = d1[ok], dn[ok]
+        j1 = np.argmin(d2_CU, 1)
+        m1 = d2_CU[rows, j1]  # a copy (fancy indexing)
+        d2_CU[rows, j1] = np.inf
+        ok, s = _ratio_test(m1, d2_CU.min(1), ratio)
         q.append(kept[i:i + chunk][ok])
-        best.append(cols[j1[ok]] if len(cols) else np.zeros(0, np.int64))
-        score.append(np.where(np.isfinite(dn), 1.0 - d1 / np.where(np.isfinite(dn) & (dn > 0), dn, 1.0), 1.0))
+        best.append(cols[j1[ok]])
+        score.append(s)
     if not q:
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64), 0, 0.0
     return (np.concatenate(q).astype(np.int64), np.concatenate(best).astype(np.int64),
@@ -306,12 +304,19 @@ def _match_nearest(kept: np.ndarray, nn_Kk: np.ndarray, valid_Kk: np.ndarray, de
     else:
         two_K2 = np.zeros((len(kept), 2), np.int64)
         pair_K2 = np.stack([d2_Kk[:, 0], np.full(len(kept), np.inf)], 1)
-    d1, dn = np.sqrt(pair_K2[:, 0]), np.sqrt(pair_K2[:, 1])
-    ok = np.isfinite(d1) & (d1 < ratio * dn)  # a lone candidate passes (dn = inf)
-    d1, dn = d1[ok], dn[ok]
-    score = np.where(np.isfinite(dn), 1.0 - d1 / np.where(np.isfinite(dn) & (dn > 0), dn, 1.0), 1.0)
+    ok, score = _ratio_test(pair_K2[:, 0], pair_K2[:, 1], ratio)
     best = nn_Kk[np.arange(len(kept)), two_K2[:, 0]]
-    return kept[ok].astype(np.int64), best[ok].astype(np.int64), score.astype(np.float64)
+    return kept[ok].astype(np.int64), best[ok].astype(np.int64), score
+
+
+def _ratio_test(d2_first_N: np.ndarray, d2_second_N: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """From the squared distances to the nearest and second nearest candidate: which pass the ratio test (a lone
+    candidate, second = inf, passes; none, first = inf, does not) and their scores, 1 - ratio (1 when lone)."""
+    d1, dn = np.sqrt(np.maximum(d2_first_N, 0.0)), np.sqrt(np.maximum(d2_second_N, 0.0))
+    ok = np.isfinite(d1) & (d1 < ratio * dn)
+    d1, dn = d1[ok], dn[ok]
+    lone = ~np.isfinite(dn)
+    return ok, np.where(lone, 1.0, 1.0 - d1 / np.where(lone | (dn <= 0), 1.0, dn)).astype(np.float64)
 
 
 def _match_candidates(kept: np.ndarray, cands: list[list[int]], desc_FD: np.ndarray, index: CandidateIndex,
