@@ -160,6 +160,21 @@ def test_the_dense_matching_equals_the_candidate_lists_and_runs_where_candidates
         got = _match_dense(kept, queries, desc, index, radius, 0.8, chunk=77)
         assert len(want[0]) > 30 and got[3] == sum(1 for c in index.candidates(queries, radius) if c)
         assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]) and np.allclose(got[2], want[2])
+    import pixviz.core.guided as guided_module
+
+    entries = guided_module.DENSE_ENTRIES
+    rows, near_mask = [], index.near_mask
+    try:  # a map too big for 77 keypoints per chunk: chunks of 3 (1500 // 500), the same matches
+        guided_module.DENSE_ENTRIES = 1500
+        index.near_mask = lambda xyz, r: rows.append(len(xyz)) or near_mask(xyz, r)
+        small = _match_dense(kept, queries, desc, index, 2.0, 0.8, chunk=77)
+    finally:
+        guided_module.DENSE_ENTRIES = entries
+        index.near_mask = near_mask
+    assert max(rows) == 3 and sum(rows) == len(kept)
+    whole = _match_dense(kept, queries, desc, index, 2.0, 0.8)
+    assert np.array_equal(small[0], whole[0]) and np.array_equal(small[1], whole[1]) and small[3] == whole[3]
+    assert np.allclose(small[2], whole[2], atol=1e-5)  # float32 products of other shapes round differently
     # the rule: dense where a point's neighbours within the radius are at least DENSE_FRACTION of the map
     assert not index.dense_pays(0.7) and index.dense_pays(4.0)
     assert index.typical_candidates(4.0) >= DENSE_FRACTION * n_points > index.typical_candidates(0.7)

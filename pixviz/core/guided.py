@@ -251,6 +251,7 @@ def match_guided(pred: Prediction, uv_F2: np.ndarray, desc_FD: np.ndarray, index
 # the 6049 points) 30 against 140 ms; templeRing unposed (1/31 of 7419) 23 against 28; the default scene (1/126 of
 # 25583) 96 against 57.
 DENSE_FRACTION = 1 / 40
+DENSE_ENTRIES = 1 << 24  # (keypoint, point) entries per chunk of the dense matching: ~150 MB of its matrices
 
 
 def _match_dense(kept: np.ndarray, xyz_K3: np.ndarray, desc_FD: np.ndarray, index: CandidateIndex, radius: float,
@@ -259,6 +260,7 @@ def _match_dense(kept: np.ndarray, xyz_K3: np.ndarray, desc_FD: np.ndarray, inde
     the radius test against every point, then one product against the points any of them has as a candidate.
     Returns (feature index, point row, 1 - ratio, keypoints with a candidate, the radius test's ms)."""
     b_PD = index.map.descriptors_MD
+    chunk = max(1, min(chunk, DENSE_ENTRIES // max(len(b_PD), 1)))  # a big map: fewer keypoints per chunk
     q, best, score, n_with, near_s = [], [], [], 0, 0.0
     for i in range(0, len(kept), chunk):
         t0 = time.perf_counter()
