@@ -279,7 +279,7 @@ def _match_dense(kept: np.ndarray, xyz_K3: np.ndarray, desc_FD: np.ndarray, inde
         j1 = np.argmin(d2_CU, 1)
         m1 = d2_CU[rows, j1]  # a copy (fancy indexing)
         d2_CU[rows, j1] = np.inf
-        ok, s = _ratio_test(m1, d2_CU.min(1), ratio)
+        ok, s = _ratio_test(np.sqrt(np.maximum(m1, 0.0)), np.sqrt(np.maximum(d2_CU.min(1), 0.0)), ratio)
         q.append(kept[i:i + chunk][ok])
         best.append(cols[j1[ok]])
         score.append(s)
@@ -306,17 +306,16 @@ def _match_nearest(kept: np.ndarray, nn_Kk: np.ndarray, valid_Kk: np.ndarray, de
     else:
         two_K2 = np.zeros((len(kept), 2), np.int64)
         pair_K2 = np.stack([d2_Kk[:, 0], np.full(len(kept), np.inf)], 1)
-    ok, score = _ratio_test(pair_K2[:, 0], pair_K2[:, 1], ratio)
+    ok, score = _ratio_test(np.sqrt(pair_K2[:, 0]), np.sqrt(pair_K2[:, 1]), ratio)
     best = nn_Kk[np.arange(len(kept)), two_K2[:, 0]]
     return kept[ok].astype(np.int64), best[ok].astype(np.int64), score
 
 
-def _ratio_test(d2_first_N: np.ndarray, d2_second_N: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
-    """From the squared distances to the nearest and second nearest candidate: which pass the ratio test (a lone
-    candidate, second = inf, passes; none, first = inf, does not) and their scores, 1 - ratio (1 when lone)."""
-    d1, dn = np.sqrt(np.maximum(d2_first_N, 0.0)), np.sqrt(np.maximum(d2_second_N, 0.0))
-    ok = np.isfinite(d1) & (d1 < ratio * dn)
-    d1, dn = d1[ok], dn[ok]
+def _ratio_test(d1_N: np.ndarray, dn_N: np.ndarray, ratio: float) -> tuple[np.ndarray, np.ndarray]:
+    """From the descriptor distances to the nearest and second nearest candidate point: which pass the ratio test (a
+    lone candidate, second = inf, passes; none, first = inf, does not) and their scores, 1 - ratio (1 when lone)."""
+    ok = np.isfinite(d1_N) & (d1_N < ratio * dn_N)
+    d1, dn = d1_N[ok], dn_N[ok]
     lone = ~np.isfinite(dn)
     return ok, np.where(lone, 1.0, 1.0 - d1 / np.where(lone | (dn <= 0), 1.0, dn)).astype(np.float64)
 
@@ -378,6 +377,5 @@ def _match_chunk(kept, cands, desc_FD, index: CandidateIndex, ratio: float):
     best = by_kp[kp_start[has]]
     d1 = per_cand[best]
     d2 = np.where(n_cand[has] > 1, per_cand[by_kp[np.minimum(kp_start[has] + 1, len(by_kp) - 1)]], np.inf)
-    ok = d1 < ratio * d2  # a lone candidate passes (d2 = inf)
-    score = np.where(np.isfinite(d2), 1.0 - d1 / np.where(d2 > 0, d2, 1.0), 1.0)
-    return kept[has][ok].astype(np.int64), best_obs[best][ok], score[ok].astype(np.float64)
+    ok, score = _ratio_test(d1, d2, ratio)
+    return kept[has][ok].astype(np.int64), best_obs[best][ok], score
