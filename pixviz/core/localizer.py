@@ -17,7 +17,7 @@ import pycolmap
 
 from pixviz.core.pnp import MIN_POINTS, PnPConfig, solve
 from pixviz.core.prediction import Prediction
-from pixviz.core.selection import GUIDED_STRATEGIES, HEATMAP_STRATEGIES, SelectConfig, select
+from pixviz.core.selection import BACKBONE_STRATEGIES, GUIDED_STRATEGIES, HEATMAP_STRATEGIES, SelectConfig, select
 from pixviz.data.geometry import Pose, pose_error, unproject
 from pixviz.data.images import ImageReadError
 from pixviz.data.sfm import DATABASE_NAME
@@ -163,6 +163,11 @@ def localize_prediction(pred: Prediction, camera: pycolmap.Camera, sel: SelectCo
     gt = gt or QueryGT()
     t0 = time.perf_counter()
     heat = pred.heatmap_hw
+    if sel.strategy in BACKBONE_STRATEGIES:
+        if pred.reliability_hw is None:
+            return failed_result(name, sel, pnp, f"{sel.strategy} needs a network on the xfeat backbone",
+                                 gt_pose=gt.pose)
+        heat = pred.reliability_hw
     cells = select(heat, sel)
     uv = pred.uv_hw2.reshape(-1, 2)[cells].astype(np.float64)
     xyz = pred.coords_at(cells).astype(np.float64)  # a coordinate head runs on these cells only
@@ -240,6 +245,8 @@ class Localizer:
     def strategies(self) -> list[str]:
         """The strategies this localizer can run: the heatmap ones need a network, ``sift`` a mapping database."""
         out = list(HEATMAP_STRATEGIES) if self.has_network else []
+        if self.has_network and self.model.backbone is not None:
+            out.extend(BACKBONE_STRATEGIES)
         if (self.scene.root / DATABASE_NAME).is_file():
             out.append("sift")
             if self.has_network:

@@ -11,6 +11,11 @@ output stride (DispNet's last prediction ``pr1`` is at stride 2); one final 3x3 
   :meth:`PixSelectNet.forward` returns ``mean + scale * offset``, coordinates in the scene frame. Mean and scale
   are buffers, so they travel with the weights in every checkpoint.
 
+With ``backbone="xfeat"`` the encoder is XFeat's pretrained CNN (:mod:`pixviz.core.backbone`, frozen, stride 8) and
+both branches are heads on its features: the heatmap a small convolutional :class:`HeatHead` on XFeat's fused
+features, the coordinates a :class:`CoordHead` on its L2-normalized descriptors (``head_patch`` x ``head_patch``
+cells). The backbone's weights come from the installed wheel, never from a checkpoint.
+
 Input images are float RGB in [0, 1] (``B x 3 x H x W``); :func:`normalize_image` applies the mean/std inside
 the forward. ``H`` and ``W`` should be multiples of the output stride (:func:`pixviz.core.inference.prepare_image`
 sizes images so); the forward pads to a multiple of 64 internally and crops the outputs to
@@ -29,6 +34,8 @@ from typing import Any
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from pixviz.core.backbone import XFEAT_CHANNELS, XFeatBackbone
 
 _logger = logging.getLogger(__name__)
 
@@ -70,6 +77,9 @@ class NetConfig:
         head_layers: Hidden layers of that MLP.
         head_patch: Side of the neighbourhood of cells it reads (odd).
         head_standardize: The head standardizes each input by the buffer's mean and spread.
+        backbone: ``own`` (the DispNet encoder above, trained here) or ``xfeat`` (pretrained, frozen: the widths are
+            empty, the output stride 8, and ``head_width`` > 0).
+        heat_width: Channels of the :class:`HeatHead` on a pretrained backbone.
         head_features: What the head reads at a cell: ``coord`` (the coordinate branch's last hidden layer) or
             ``pyramid`` (that, the heatmap branch's, and every encoder level from stride 8 down, upsampled
             bilinearly to the output grid: more context per cell).
@@ -86,10 +96,20 @@ class NetConfig:
     head_patch: int = 3
     head_features: str = "coord"
     head_standardize: bool = False
+    backbone: str = "own"
+    heat_width: int = 64
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "encoder_widths", tuple(int(w) for w in self.encoder_widths))
         object.__setattr__(self, "decoder_widths", tuple(int(w) for w in self.decoder_widths))
+        if self.backbone not in ("own", "xfeat"):
+            raise ValueError(f"backbone must be own or xfeat, not {self.backbone!r}")
+        if self.backbone == "xfeat":
+            if self.encoder_widths or self.decoder_widths or self.output_stride != 8 or self.head_width <= 0:
+                raise ValueError("the xfeat backbone needs empty widths, output_stride 8 and head_width > 0")
+            if self.heat_width < 1 or self.head_layers < 1 or self.head_patch % 2 == 0:
+                raise ValueError("heat_width must be >= 1, head_layers >= 1 and head_patch odd")
+            return
         if len(self.encoder_widths) != len(ENCODER_LAYERS):
             raise ValueError(f"encoder_widths needs {len(ENCODER_LAYERS)} values")
         if self.output_stride not in (2, 4, 8, 16, 32):
@@ -141,6 +161,9 @@ CONFIGS: dict[str, NetConfig] = {
     # For tests: a few thousand parameters' worth of compute.
     "tiny": NetConfig("tiny", (8, 8, 16, 16, 16, 16, 24, 24, 32, 32), (24, 16, 16, 8, 8),
                       output_stride=8, input_height=96),
+    # XFeat's pretrained CNN (frozen) under both heads, at the input size XFeat was trained for (VGA).
+    "xfeat": NetConfig("xfeat", (), (), output_stride=8, input_height=480, backbone="xfeat", head_width=512,
+                       head_layers=3, head_patch=3),
 }
 
 
@@ -245,6 +268,19 @@ class CoordHead(nn.Module):
             return self.out(self.hidden(x))
 
 
+class HeatHead(nn.Module):
+    """The heatmap branch on a pretrained backbone: a 3x3 convolution for context, two 1x1, logits ``(B, 1, h, w)``."""
+
+    def __init__(self, in_channels: int, width: int) -> None:
+        super().__init__()
+        self.net = nn.Sequential(nn.Conv2d(in_channels, width, 3, padding=1), nn.ReLU(inplace=True),
+                                 nn.Conv2d(width, width, 1), nn.ReLU(inplace=True), nn.Conv2d(width, 1, 1))
+
+    def forward(self, feats_BChw: torch.Tensor) -> torch.Tensor:
+        with torch.autocast(feats_BChw.device.type, enabled=False):
+            return self.net(feats_BChw.float())
+
+
 class PixSelectNet(nn.Module):
     """Encoder + heatmap branch + scene-coordinate branch.
 
@@ -257,18 +293,22 @@ class PixSelectNet(nn.Module):
     def __init__(self, conf: NetConfig, coord_mean: torch.Tensor | None = None, coord_scale: float = 1.0) -> None:
         super().__init__()
         self.conf = conf
-        enc_width = {}
-        layers = []
-        c_in = 3
-        for (name, k, s), w in zip(ENCODER_LAYERS, conf.encoder_widths):
-            conv = nn.Conv2d(c_in, w, k, stride=s, padding=k // 2)
-            layers.append((name, nn.Sequential(conv, _act(conf.encoder_act))))
-            enc_width[name] = w
-            c_in = w
-        self.encoder = nn.ModuleDict(layers)
-        self.heatmap_branch = _Branch(conf, enc_width, 1, "relu")
-        self.coord_branch = _Branch(conf, enc_width, 3, "elu")
         self.coord_head: CoordHead | None = None
+        self.backbone: nn.Module | None = None
+        if conf.backbone == "own":
+            enc_width = {}
+            layers = []
+            c_in = 3
+            for (name, k, s), w in zip(ENCODER_LAYERS, conf.encoder_widths):
+                conv = nn.Conv2d(c_in, w, k, stride=s, padding=k // 2)
+                layers.append((name, nn.Sequential(conv, _act(conf.encoder_act))))
+                enc_width[name] = w
+                c_in = w
+            self.encoder = nn.ModuleDict(layers)
+            self.heatmap_branch = _Branch(conf, enc_width, 1, "relu")
+            self.coord_branch = _Branch(conf, enc_width, 3, "elu")
+        else:
+            self.heat_head = HeatHead(XFEAT_CHANNELS, conf.heat_width)
         if conf.head_width:
             self.coord_head = CoordHead(self.head_channels * conf.head_patch ** 2, conf.head_width, conf.head_layers,
                                         standardize=conf.head_standardize)
@@ -276,6 +316,8 @@ class PixSelectNet(nn.Module):
                              torch.as_tensor(coord_mean, dtype=torch.float32).reshape(3).clone())
         self.register_buffer("coord_scale", torch.tensor(float(coord_scale), dtype=torch.float32))
         self._init_weights()
+        if conf.backbone == "xfeat":  # after the init: its trained weights stay as they are
+            self.backbone = XFeatBackbone()
 
     def _init_weights(self) -> None:
         for m in self.modules():
@@ -283,8 +325,11 @@ class PixSelectNet(nn.Module):
                 nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
                 nn.init.zeros_(m.bias)
         # Start the coordinate branch near the scene mean and the heatmap near 0.5.
-        nn.init.normal_(self.coord_branch.final.weight, std=1e-3)
-        nn.init.normal_(self.heatmap_branch.final.weight, std=1e-3)
+        if self.conf.backbone == "own":
+            nn.init.normal_(self.coord_branch.final.weight, std=1e-3)
+            nn.init.normal_(self.heatmap_branch.final.weight, std=1e-3)
+        else:
+            nn.init.normal_(self.heat_head.net[-1].weight, std=1e-3)
         if self.coord_head is not None:
             for m in self.coord_head.modules():
                 if isinstance(m, nn.Linear):
@@ -295,6 +340,8 @@ class PixSelectNet(nn.Module):
     @property
     def head_channels(self) -> int:
         """Channels per cell of :meth:`coord_features` (before the neighbourhood is unfolded)."""
+        if self.conf.backbone == "xfeat":
+            return XFEAT_CHANNELS
         c = self.coord_branch.hidden_channels
         if self.conf.head_features == "pyramid":
             c += self.heatmap_branch.hidden_channels
@@ -343,6 +390,8 @@ class PixSelectNet(nn.Module):
 
     def heatmap(self, feats: dict[str, torch.Tensor], h: int, w: int) -> torch.Tensor:
         """The heatmap branch on the encoder's features: ``(B, 1, h, w)`` in [0, 1]."""
+        if self.backbone is not None:
+            return torch.sigmoid(self.heat_head(feats["feats_B64hw"])[..., :h, :w])
         return torch.sigmoid(self.heatmap_branch(feats)[..., :h, :w])
 
     def coord_features(self, image_B3HW: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
@@ -351,6 +400,9 @@ class PixSelectNet(nn.Module):
         H, W = image_B3HW.shape[-2:]
         s = self.conf.output_stride
         h, w = -(-H // s), -(-W // s)
+        if self.backbone is not None:
+            feats = self.backbone(image_B3HW)
+            return feats["desc_B64hw"], feats
         feats = self.encode(image_B3HW)
         hidden = self.coord_branch.hidden(feats)
         if self.conf.head_features == "pyramid":
@@ -384,5 +436,5 @@ def build_model(conf: NetConfig | str, coord_mean: Any = None, coord_scale: floa
     return PixSelectNet(conf, None if coord_mean is None else torch.as_tensor(coord_mean), coord_scale)
 
 
-__all__ = ["CONFIGS", "CoordHead", "NetConfig", "PixSelectNet", "build_model", "count_parameters", "get_config",
-           "normalize_image", "patch_at", "unfold_patches"]
+__all__ = ["CONFIGS", "CoordHead", "HeatHead", "NetConfig", "PixSelectNet", "build_model", "count_parameters",
+           "get_config", "normalize_image", "patch_at", "unfold_patches"]

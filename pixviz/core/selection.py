@@ -6,6 +6,8 @@ Strategies (``--select``):
 - ``low``: the paper's set 2: K cells that NMS suppressed, with scores around 0.4.
 - ``dense``: a uniform grid of 4800 cells regardless of the heatmap (what DSAC* and ACE use).
 - ``random``: K random cells (a control).
+- ``xfeat_rel``: pixselect's NMS and cap on XFeat's own reliability map instead of PixSelect's heatmap (no threshold:
+  its scale is XFeat's), for networks on the xfeat backbone: what a learned, scene-specific heatmap adds.
 - ``sift``: no network: SIFT matched to the map's descriptors (:mod:`pixviz.core.sift`); the localizer handles it.
 - ``guided`` (and its ablations ``guided_noheat``, ``guided_noprior``): SIFT keypoints kept by the heatmap, matched
   to the map's points near their predicted coordinates (:mod:`pixviz.core.guided`); the localizer handles them.
@@ -19,10 +21,12 @@ from typing import Literal
 import numpy as np
 from scipy.ndimage import maximum_filter
 
-Strategy = Literal["pixselect", "high", "low", "dense", "random", "sift", "guided", "guided_noheat", "guided_noprior"]
+Strategy = Literal["pixselect", "high", "low", "dense", "random", "sift", "guided", "guided_noheat", "guided_noprior",
+                   "xfeat_rel"]
 HEATMAP_STRATEGIES: tuple[str, ...] = ("pixselect", "high", "low", "dense", "random")
 GUIDED_STRATEGIES: tuple[str, ...] = ("guided", "guided_noheat", "guided_noprior")
-STRATEGIES: tuple[str, ...] = (*HEATMAP_STRATEGIES, "sift", *GUIDED_STRATEGIES)
+BACKBONE_STRATEGIES: tuple[str, ...] = ("xfeat_rel",)  # read the backbone's own maps (Prediction.reliability_hw)
+STRATEGIES: tuple[str, ...] = (*HEATMAP_STRATEGIES, "sift", *GUIDED_STRATEGIES, *BACKBONE_STRATEGIES)
 
 
 @dataclass(frozen=True)
@@ -132,6 +136,8 @@ def select(heatmap_hw: np.ndarray, conf: SelectConfig) -> np.ndarray:
         maxima = nms_maxima(heat, conf.nms).ravel()
     if conf.strategy == "pixselect":
         return _top(np.flatnonzero(maxima & (scores >= conf.threshold)), scores, conf.max_kps)
+    if conf.strategy == "xfeat_rel":  # the map given is the backbone's reliability (the localizer passes it)
+        return _top(np.flatnonzero(nms_maxima(heat, conf.nms).ravel()), scores, conf.max_kps)
     if conf.strategy == "high":
         return _top(np.flatnonzero(maxima & (scores > conf.high_threshold)), scores, conf.max_kps)
     if conf.strategy == "low":

@@ -7,6 +7,9 @@
 3. :func:`~pixviz.train.pixel_buffer.build_buffer`, then :func:`~pixviz.train.head_fit.fit_head`; ``out`` is rewritten
    atomically with the head (stage ``head``), its curve appended to the end-to-end one, and the minutes of each
    phase in ``extra["mapping_minutes"]``. An interrupted head fit starts again from the buffer on ``--resume``.
+
+With ``backbone="xfeat"`` step 1 is XFeat's pretrained CNN (nothing is trained end to end), and after the
+coordinate head the heatmap head is fitted on the backbone's cached feature maps (:mod:`pixviz.train.heat_fit`).
 """
 
 from __future__ import annotations
@@ -20,10 +23,11 @@ from pathlib import Path
 import torch
 
 from pixviz.core.checkpoint import check_scene, model_from_checkpoint, read_checkpoint, save_checkpoint
-from pixviz.core.network import NetConfig, PixSelectNet
+from pixviz.core.network import CONFIGS, NetConfig, PixSelectNet
 from pixviz.data.scene import load_scene
 from pixviz.train.dataset import TrainingSet
 from pixviz.train.head_fit import fit_head
+from pixviz.train.heat_fit import build_heat_cache, fit_heatmap
 from pixviz.train.pixel_buffer import build_buffer
 from pixviz.train.presets import TrainConfig
 from pixviz.util.errors import PixvizError
@@ -46,11 +50,24 @@ def head_network(base: PixSelectNet, conf: TrainConfig) -> PixSelectNet:
     return model
 
 
+def backbone_net_config(conf: TrainConfig) -> NetConfig:
+    """The network a pretrained backbone's recipe builds: the backbone's config with the recipe's heads."""
+    base = CONFIGS[conf.backbone]
+    return base.replace(head_width=conf.head_width, head_layers=conf.head_layers, head_patch=conf.head_patch,
+                        head_standardize=conf.head_standardize, heat_width=conf.heat_width,
+                        input_height=conf.buffer_height or base.input_height)
+
+
 def _frozen_base(conf: TrainConfig, scene, scene_dir: Path, out: Path, resume: bool,
                  net_conf: NetConfig | None) -> tuple[PixSelectNet, dict, float]:
     """Step 1: the network to freeze, its checkpoint dict, and the minutes spent training it here."""
     from pixviz.train.loop import main as train_end_to_end
 
+    if conf.backbone != "own":
+        net_conf = backbone_net_config(conf)
+        mean, scale = TrainingSet(scene, net_conf).normalization()
+        torch.manual_seed(conf.seed)
+        return PixSelectNet(net_conf, torch.as_tensor(mean), scale), {}, 0.0
     if conf.encoder_from:
         src = Path(conf.encoder_from)
         data = read_checkpoint(src)
@@ -94,10 +111,14 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
     if resume and out.is_file():
         ck = read_checkpoint(out)
         check_scene(ck, scene, out)
+        made_on = dict(ck.get("net_config") or {}).get("backbone", "own")
+        if made_on != conf.backbone:
+            raise PixvizError(f"checkpoint was made with the {made_on} backbone, not {conf.backbone}: "
+                              f"--resume needs the same (or another --out)", path=out)
         if ck.get("stage") == "head" and ck.get("finished"):
             print(f"pixviz train: {out} is mapped already (head fitted)", file=sys.stderr)
             return out
-        if ck.get("stage") == "head":  # an unfinished head: the frozen network is in it, fit the head anew
+        if ck.get("stage") == "head" and conf.backbone == "own":  # the frozen network is in it: fit the head anew
             conf = dataclasses.replace(conf, encoder_from=str(out))
     torch.set_num_threads(conf.num_threads if conf.num_threads > 0 else max(1, torch.get_num_threads()))
     base, base_ck, e2e_min = _frozen_base(conf, scene, scene_dir, out, resume, net_conf)
@@ -127,9 +148,18 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
     history = fit_head(model, buf, conf.head_fit(), on_log=on_log)
     head_min = history[-1]["minutes"] if history else (time.perf_counter() - t1) / 60.0
     del buf
+    heat_min = 0.0
+    if model.backbone is not None:
+        t2 = time.perf_counter()
+        cache = build_heat_cache(model, data, passes=conf.heat_passes, aug=conf.augment_config(), seed=conf.seed)
+        history += fit_heatmap(model, cache, conf.heat_fit())
+        del cache
+        heat_min = (time.perf_counter() - t2) / 60.0
+        print(f"pixviz train: heatmap head fitted in {heat_min:.1f} min", file=sys.stderr)
     extra = dict(base_ck.get("extra") or {})
     minutes = dict(extra.get("mapping_minutes") or {})
-    minutes.update({"end2end": e2e_min or minutes.get("end2end", 0.0), "buffer": buffer_min, "head": head_min})
+    minutes.update({"end2end": e2e_min or minutes.get("end2end", 0.0), "buffer": buffer_min, "head": head_min,
+                    "heatmap": heat_min})
     extra["mapping_minutes"] = minutes
     extra["encoder_from"] = conf.encoder_from
     save_checkpoint(out, model, scene_fingerprint=scene.fingerprint(), iteration=conf.head_iters, stage="head",

@@ -10,6 +10,8 @@ gradients are decorrelated, unlike an image batch) and minimises, per row:
   ``rep_valid_px`` off), the distance to the point at the buffer's median depth on the pixel's ray;
 - where the pixel observes an SfM point, ``lambda_3d`` times the distance to it.
 
+``lambda_rep`` weighs the first two terms (0: the 3D distance alone).
+
 Distances in 3D are turned into pixels at the median depth (``focal / depth_ref`` pixels per scene unit), so
 the terms share one unit and ``lambda_3d = 1`` weighs a metre as the pixels it spans at a typical depth.
 AdamW with a one-cycle learning rate (peak ``lr``).
@@ -47,6 +49,7 @@ class HeadFit:
     min_depth: float = 0.1  # scene units
     max_depth: float = 1000.0
     lambda_3d: float = 1.0
+    lambda_rep: float = 1.0  # the reprojection (and pull) term; 0: L_3D alone, on the rows with an SfM point
     seed: int = 0
     log_every: int = 50
 
@@ -75,7 +78,7 @@ def mapping_loss(xyz_N3: torch.Tensor, rows: dict[str, torch.Tensor], fit: HeadF
     zero = xyz_N3.sum() * 0.0
     l_3d = (torch.linalg.vector_norm(xyz_N3[has] - rows["xyz_N3"][has], dim=1)).mean() if has.any() else zero
     l3d_px = (px_per_unit[has].mean() * l_3d) if has.any() else zero
-    total = l_pix + fit.lambda_3d * l3d_px
+    total = fit.lambda_rep * l_pix + fit.lambda_3d * l3d_px
     parts = {"l_pix": l_pix.detach(), "l_3d": l_3d.detach(), "valid": valid.float().mean(),
              "rep_med_px": err_px.detach().median(), "under_10px": (err_px < 10).float().mean()}
     return total, parts

@@ -67,7 +67,7 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
             ``CONFIGS[conf.config]``.
     """
     out = Path(out)
-    if conf.mapping == "buffer":
+    if conf.mapping == "buffer" or conf.backbone != "own":
         from pixviz.train.buffer_mapping import main as map_with_buffer
 
         return map_with_buffer(conf, scene_dir, out, resume=resume, net_conf=net_conf)

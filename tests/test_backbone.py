@@ -1,0 +1,132 @@
+"""The pretrained XFeat backbone: loaded from the wheel, fingerprinted, frozen while both heads are fitted."""
+
+import dataclasses
+import shutil
+
+import numpy as np
+import pytest
+import torch
+
+from pixviz.core import backbone as backbones
+from pixviz.core.checkpoint import load_checkpoint, read_checkpoint
+from pixviz.core.inference import predict
+from pixviz.core.network import CONFIGS, PixSelectNet
+from pixviz.core.prediction import Prediction
+from pixviz.core.selection import SelectConfig, select
+from pixviz.data.scene import load_scene
+from pixviz.train.loop import main as train
+from pixviz.train.presets import preset
+from pixviz.util.errors import PixvizError
+
+from .helpers import run_cli
+
+
+def tiny_xfeat(**changes):
+    return dataclasses.replace(preset("tiny-xfeat"), device="cpu", num_threads=1, **changes)
+
+
+@pytest.fixture(scope="module")
+def mapped(tiny_scene, tmp_path_factory):
+    """The tiny scene mapped with the xfeat recipe, and the wheel's backbone weights before it."""
+    before = {k: v.clone() for k, v in backbones.load_xfeat_model().state_dict().items()}
+    out = tmp_path_factory.mktemp("xfeat") / "x.pt"
+    train(tiny_xfeat(), tiny_scene, out)
+    return out, before
+
+
+def test_the_backbone_loads_from_the_wheel_with_weights_only(monkeypatch):
+    calls = []
+    real_load = torch.load
+
+    def spy(*args, **kwargs):
+        calls.append(kwargs.get("weights_only"))
+        return real_load(*args, **kwargs)
+
+    monkeypatch.setattr(torch, "load", spy)
+    net = backbones.load_xfeat_model()
+    assert calls == [True]
+    assert backbones.xfeat_weights_path().parent.name == "weights"
+    assert not any(p.requires_grad for p in net.parameters()) and not net.training
+    out = backbones.XFeatBackbone()(torch.rand(1, 3, 100, 150))  # padded to 128 x 160 inside, cropped back
+    assert out["desc_B64hw"].shape == (1, 64, 13, 19) and out["reliability_B1hw"].shape == (1, 1, 13, 19)
+    assert torch.allclose(out["desc_B64hw"].norm(dim=1), torch.ones(1, 13, 19), atol=1e-4)
+    assert len(backbones.fingerprint("xfeat")) == 16 and backbones.fingerprint("own") == ""
+
+
+def test_mapping_keeps_the_backbone_frozen_and_lowers_both_heads_losses(mapped):
+    out, before = mapped
+    model, meta = load_checkpoint(out)
+    after = model.backbone.net.state_dict()
+    assert set(after) == set(before)
+    assert all(torch.equal(before[k], after[k]) for k in before), "the frozen backbone changed during mapping"
+    # The checkpoint holds the heads, the backbone's name and fingerprint, not its weights.
+    data = read_checkpoint(out)
+    assert not any(k.startswith("backbone.") for k in data["model"])
+    assert data["backbone"] == {"name": "xfeat", "fingerprint": backbones.fingerprint("xfeat")}
+    head = [h for h in data["history"] if h["stage"] == "head"]
+    heat = [h for h in data["history"] if h["stage"] == "heatmap"]
+    assert len(head) == 3 and len(heat) == 2  # 150 and 60 steps logged every 50 (and the last)
+    assert head[-1]["rep_med_px"] < 0.5 * head[0]["rep_med_px"]
+    assert heat[-1]["l_sim"] < heat[0]["l_sim"]
+    assert set(meta["extra"]["mapping_minutes"]) >= {"buffer", "head", "heatmap"}
+
+
+def test_a_checkpoint_on_other_backbone_weights_is_refused(mapped, tmp_path, monkeypatch):
+    out, _ = mapped
+    changed = tmp_path / "xfeat.pt"
+    shutil.copy(backbones.xfeat_weights_path(), changed)
+    with open(changed, "ab") as f:
+        f.write(b"\0")  # another file: another fingerprint
+    monkeypatch.setattr(backbones, "xfeat_weights_path", lambda: changed)
+    with pytest.raises(PixvizError, match="made on xfeat weights .* the installed ones are") as e:
+        load_checkpoint(out)
+    assert str(out) in str(e.value) and "\n" not in str(e.value)
+
+
+def test_resume_with_another_backbone_is_refused_in_one_line(mapped, tiny_scene, tmp_path):
+    out, _ = mapped
+    mine = tmp_path / "x.pt"
+    shutil.copy(out, mine)
+    r = run_cli("train", str(tiny_scene), "--out", str(mine), "--config", "tiny-xfeat", "--backbone", "own",
+                "--resume")
+    assert r.returncode == 2
+    assert r.stderr.strip().count("\n") == 0 and "made with the xfeat backbone, not own" in r.stderr
+    assert read_checkpoint(mine)["backbone"]["name"] == "xfeat"  # left as it was
+
+
+def test_predictions_carry_xfeat_reliability_and_xfeat_rel_selects_on_it(mapped, tiny_scene):
+    out, _ = mapped
+    model, _ = load_checkpoint(out)
+    scene = load_scene(tiny_scene)
+    pred = predict(model, scene.load_rgb(scene.test_names[0]))
+    assert pred.reliability_hw is not None and pred.reliability_hw.shape == pred.heatmap_hw.shape
+    # xfeat_rel ranks by the map it is given (the reliability), not by a threshold: top K of the NMS maxima.
+    rel = np.zeros((6, 8), np.float32)
+    rel[1, 1], rel[4, 6], rel[2, 4] = 0.3, 0.2, 0.1
+    assert list(select(rel, SelectConfig(strategy="xfeat_rel", max_kps=2))) == [1 * 8 + 1, 4 * 8 + 6]
+    assert len(select(rel, SelectConfig(strategy="pixselect", max_kps=2))) == 0  # 0.5 threshold
+
+
+def test_xfeat_rel_on_an_own_network_fails_as_a_result():
+    import pycolmap
+
+    from pixviz.core.localizer import localize_prediction
+    from pixviz.core.pnp import PnPConfig
+
+    pred = Prediction(np.ones((4, 4), np.float32), np.zeros((4, 4, 3), np.float32), np.zeros((4, 4, 2)))
+    cam = pycolmap.Camera(model="SIMPLE_PINHOLE", width=32, height=32, params=[30, 16, 16])
+    res = localize_prediction(pred, cam, SelectConfig(strategy="xfeat_rel"), PnPConfig())
+    assert res.status == "failed: xfeat_rel needs a network on the xfeat backbone"
+
+
+def test_the_xfeat_network_config_round_trips_and_refuses_own_widths():
+    conf = CONFIGS["xfeat"]
+    assert conf.backbone == "xfeat" and conf.output_stride == 8
+    from pixviz.core.network import NetConfig
+
+    assert NetConfig.from_dict(conf.to_dict()) == conf
+    with pytest.raises(ValueError, match="empty widths"):
+        conf.replace(encoder_widths=CONFIGS["cpu"].encoder_widths)
+    model = PixSelectNet(conf)
+    n_trainable = sum(p.numel() for n, p in model.named_parameters() if not n.startswith("backbone."))
+    assert n_trainable < 2_000_000 and model.head_channels == 64
