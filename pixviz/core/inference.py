@@ -143,7 +143,7 @@ def _head_at_cells(model: PixSelectNet, hidden_1Chw: torch.Tensor):
     """A function of flat cell indices running the coordinate head on those cells only (cell i*w + j)."""
     from pixviz.core.network import unfold_patches
 
-    patches_DN = unfold_patches(hidden_1Chw, model.conf.head_patch)[0].flatten(1)
+    patches_DN = unfold_patches(hidden_1Chw, model.conf.head_patch, model.conf.head_dilation)[0].flatten(1)
 
     def coords_at(cells_N: np.ndarray) -> np.ndarray:
         idx = torch.from_numpy(np.asarray(cells_N, dtype=np.int64)).to(patches_DN.device)

@@ -80,6 +80,7 @@ class NetConfig:
         backbone: ``own`` (the DispNet encoder above, trained here) or ``xfeat`` (pretrained, frozen: the widths are
             empty, the output stride 8, and ``head_width`` > 0).
         heat_width: Channels of the :class:`HeatHead` on a pretrained backbone.
+        head_dilation: Cells between the neighbours the head reads (a wider context at the same input size).
         head_features: What the head reads at a cell: ``coord`` (the coordinate branch's last hidden layer) or
             ``pyramid`` (that, the heatmap branch's, and every encoder level from stride 8 down, upsampled
             bilinearly to the output grid: more context per cell).
@@ -98,6 +99,7 @@ class NetConfig:
     head_standardize: bool = False
     backbone: str = "own"
     heat_width: int = 64
+    head_dilation: int = 1
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "encoder_widths", tuple(int(w) for w in self.encoder_widths))
@@ -120,6 +122,8 @@ class NetConfig:
             raise ValueError("input_height must be a multiple of output_stride")
         if self.encoder_act not in ("elu", "relu"):
             raise ValueError(f"encoder_act must be elu or relu, not {self.encoder_act!r}")
+        if self.head_dilation < 1:
+            raise ValueError("head_dilation must be >= 1")
         if self.head_width < 0 or self.head_layers < 1 or self.head_patch < 1 or self.head_patch % 2 == 0:
             raise ValueError("head_width must be >= 0, head_layers >= 1 and head_patch odd")
         if self.head_features not in ("coord", "pyramid"):
@@ -220,13 +224,15 @@ class _Branch(nn.Module):
             return self.final(x.float())
 
 
-def patch_at(hidden_BChw: torch.Tensor, uv_BK2: torch.Tensor, stride: int, patch: int) -> torch.Tensor:
-    """``(B, K, C * patch**2)``: bilinear reads of a map on a ``patch`` x ``patch`` grid of cells around input-pixel
-    positions, in :func:`torch.nn.functional.unfold`'s order (channel, then row, then column); border values
-    outside. At cell centres this equals :func:`unfold_patches` exactly: the buffer and inference read alike."""
+def patch_at(hidden_BChw: torch.Tensor, uv_BK2: torch.Tensor, stride: int, patch: int,
+             dilation: int = 1) -> torch.Tensor:
+    """``(B, K, C * patch**2)``: bilinear reads of a map on a ``patch`` x ``patch`` grid of cells (``dilation``
+    cells apart) around input-pixel positions, in :func:`torch.nn.functional.unfold`'s order (channel, then row,
+    then column); border values outside. At cell centres this equals :func:`unfold_patches` exactly: the buffer
+    and inference read alike."""
     h, w = hidden_BChw.shape[-2:]
     r = patch // 2
-    d = torch.arange(-r, r + 1, dtype=uv_BK2.dtype, device=uv_BK2.device) * stride
+    d = torch.arange(-r, r + 1, dtype=uv_BK2.dtype, device=uv_BK2.device) * (stride * dilation)
     dy, dx = torch.meshgrid(d, d, indexing="ij")
     uv_BKP2 = uv_BK2[:, :, None, :] + torch.stack([dx.reshape(-1), dy.reshape(-1)], -1)  # P = patch**2
     grid = torch.stack([2.0 * uv_BKP2[..., 0] / (stride * w) - 1.0, 2.0 * uv_BKP2[..., 1] / (stride * h) - 1.0], -1)
@@ -236,14 +242,15 @@ def patch_at(hidden_BChw: torch.Tensor, uv_BK2: torch.Tensor, stride: int, patch
     return out_BCKP.permute(0, 2, 1, 3).reshape(B, K, C * P)
 
 
-def unfold_patches(hidden_BChw: torch.Tensor, patch: int) -> torch.Tensor:
-    """``(B, C * patch**2, h, w)``: every cell's ``patch`` x ``patch`` neighbourhood (border cells replicated)."""
+def unfold_patches(hidden_BChw: torch.Tensor, patch: int, dilation: int = 1) -> torch.Tensor:
+    """``(B, C * patch**2, h, w)``: every cell's ``patch`` x ``patch`` neighbourhood, ``dilation`` cells apart
+    (border cells replicated)."""
     B, C, h, w = hidden_BChw.shape
-    r = patch // 2
+    r = (patch // 2) * dilation
     if r == 0:
         return hidden_BChw
     padded = F.pad(hidden_BChw, (r, r, r, r), mode="replicate")
-    return F.unfold(padded, patch).view(B, C * patch * patch, h, w)
+    return F.unfold(padded, patch, dilation=dilation).view(B, C * patch * patch, h, w)
 
 
 class CoordHead(nn.Module):
@@ -417,7 +424,7 @@ class PixSelectNet(nn.Module):
         """The head on every cell: offsets ``(B, 3, h, w)`` from the scene mean, in units of the scene scale."""
         assert self.coord_head is not None
         B, _, h, w = hidden_BChw.shape
-        x_ND = unfold_patches(hidden_BChw, self.conf.head_patch).permute(0, 2, 3, 1).reshape(B * h * w, -1)
+        x_ND = unfold_patches(hidden_BChw, self.conf.head_patch, self.conf.head_dilation).permute(0, 2, 3, 1).reshape(B * h * w, -1)
         return self.coord_head(x_ND).view(B, h, w, 3).permute(0, 3, 1, 2)
 
     def head_coords(self, feat_ND: torch.Tensor) -> torch.Tensor:

@@ -38,6 +38,7 @@ _logger = logging.getLogger(__name__)
 def head_network(base: PixSelectNet, conf: TrainConfig) -> PixSelectNet:
     """``base``'s weights, frozen, plus a fresh coordinate head (the only trainable part)."""
     net_conf = base.conf.replace(head_width=conf.head_width, head_layers=conf.head_layers, head_patch=conf.head_patch,
+                                 head_dilation=conf.head_dilation,
                                  head_features=conf.head_features, head_standardize=conf.head_standardize,
                                  input_height=conf.buffer_height or base.conf.input_height)
     torch.manual_seed(conf.seed)
@@ -54,6 +55,7 @@ def backbone_net_config(conf: TrainConfig) -> NetConfig:
     """The network a pretrained backbone's recipe builds: the backbone's config with the recipe's heads."""
     base = CONFIGS[conf.backbone]
     return base.replace(head_width=conf.head_width, head_layers=conf.head_layers, head_patch=conf.head_patch,
+                        head_dilation=conf.head_dilation,
                         head_standardize=conf.head_standardize, heat_width=conf.heat_width,
                         input_height=conf.buffer_height or base.input_height)
 

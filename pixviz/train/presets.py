@@ -65,6 +65,7 @@ class TrainConfig:
     head_width: int = 512
     head_layers: int = 3
     head_patch: int = 3
+    head_dilation: int = 1  # cells between the neighbours the head reads
     head_features: Literal["coord", "pyramid"] = "coord"  # what the head reads (pixviz.core.network.NetConfig)
     head_standardize: bool = False  # the head standardizes its inputs by the buffer's statistics
     head_iters: int = 4000
