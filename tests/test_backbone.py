@@ -130,3 +130,10 @@ def test_the_xfeat_network_config_round_trips_and_refuses_own_widths():
     model = PixSelectNet(conf)
     n_trainable = sum(p.numel() for n, p in model.named_parameters() if not n.startswith("backbone."))
     assert n_trainable < 2_000_000 and model.head_channels == 64
+
+
+def test_every_strategy_has_a_viewer_hint():
+    from pixviz.core.selection import STRATEGIES
+    from pixviz.viewer.controls import STRATEGY_HINTS
+
+    assert set(STRATEGIES) <= set(STRATEGY_HINTS)

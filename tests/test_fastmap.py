@@ -24,17 +24,20 @@ def _cell_centres(h, w, stride):
     return (torch.stack([jj.reshape(-1), ii.reshape(-1)], -1).float() + 0.5) * stride
 
 
-def test_patch_reads_at_cell_centres_equal_inference_unfold():
+@pytest.mark.parametrize("dilation", [1, 3])
+def test_patch_reads_at_cell_centres_equal_inference_unfold(dilation):
     torch.manual_seed(0)
-    model = build_model(get_config("tiny").replace(head_width=16, head_layers=2)).eval()
+    model = build_model(get_config("tiny").replace(head_width=16, head_layers=2, head_dilation=dilation)).eval()
     image = torch.rand(1, 3, 96, 128)
     with torch.no_grad():
         hidden, _ = model.coord_features(image)
         h, w = hidden.shape[-2:]
-        rows = patch_at(hidden, _cell_centres(h, w, 8)[None], 8, 3)[0]
-        unfolded = unfold_patches(hidden, 3)[0].permute(1, 2, 0).reshape(h * w, -1)
+        rows = patch_at(hidden, _cell_centres(h, w, 8)[None], 8, 3, dilation)[0]
+        unfolded = unfold_patches(hidden, 3, dilation)[0].permute(1, 2, 0).reshape(h * w, -1)
         assert rows.shape == (h * w, hidden.shape[1] * 9)
         assert torch.allclose(rows, unfolded, atol=1e-5)
+        i, j = 5, 7  # an inner cell: its first entry is channel 0 of the neighbour `dilation` cells up and left
+        assert torch.isclose(rows[i * w + j, 0], hidden[0, 0, i - dilation, j - dilation], atol=1e-6)
         _, coords = model(image)  # the forward runs the head on every cell
         assert torch.allclose(model.head_coords(rows).T.reshape(3, h, w), coords[0], atol=1e-5)
 

@@ -21,6 +21,7 @@ STRATEGY_HINTS = {
     "guided": "SIFT keypoints the heatmap keeps, matched to map points near their predicted coordinates",
     "guided_noheat": "guided without the heatmap filter (every SIFT keypoint)",
     "guided_noprior": "guided without the coordinate prior (kept keypoints matched to the whole map)",
+    "xfeat_rel": "NMS maxima of XFeat's own reliability map, top K (no threshold): the heatmap head's control",
 }
 
 
@@ -88,7 +89,7 @@ class SettingsControls:
     def _enable(self) -> None:
         st = self.strategy.value
         self.threshold.disabled = st != "pixselect"
-        self.nms.disabled = st not in ("pixselect", "high", "low")
+        self.nms.disabled = st not in ("pixselect", "high", "low", "xfeat_rel")
         self.max_kps.disabled = st in ("dense", "sift") or st.startswith("guided")
         self.guided_threshold.disabled = self.guided_max_kps.disabled = st not in ("guided", "guided_noprior")
         self.guided_extract.disabled = st not in ("guided", "guided_noprior")
