@@ -111,21 +111,20 @@ class TrainConfig:
                              saturation=self.jitter, hue=self.jitter / 6)
 
 
-_CPU_OWN = TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4, mapping="buffer",
-                       head_iters=4000, head_eval_every=500)
-
 TRAIN_PRESETS: dict[str, TrainConfig] = {
     # The paper: 400k + 200k iterations at lr 1e-4 (on a GPU, for days).
     "paper": TrainConfig(config="paper", iters_3d=400_000, iters_joint=200_000, batch_size=1, lr=1e-4,
                          lr_schedule="constant", warmup=0, sim_patch=8, rep_max_px=1000.0, rep_soft_px=100.0,
                          grad_clip=0.0, checkpoint_every=5000),
-    # The own encoder (docs/mapping.md): the `cpu` network trained end to end (68 min with bf16 instructions), then
-    # frozen, and a coordinate head fitted from a pixel buffer (22 min). A 12-minute end-to-end start instead (half an
-    # hour in all) gave worse features.
-    "cpu-own": _CPU_OWN,
-    # The fastest accurate recipe on a CPU (docs/mapping.md): XFeat frozen, both heads fitted on its features
-    # (`--backbone own` gives cpu-own's recipe back).
-    "cpu": dataclasses.replace(_CPU_OWN, backbone="xfeat", buffer_passes=2, head_eval_every=1000),
+    # The most accurate recipe measured on a CPU (docs/mapping.md): the `cpu` network trained end to end (68 min with
+    # bf16 instructions), then frozen, and a coordinate head fitted from a pixel buffer (22 min). A 12-minute
+    # end-to-end start instead (half an hour in all) gave worse features.
+    "cpu": TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4, mapping="buffer",
+                       head_iters=4000, head_eval_every=500),
+    # The fast one (docs/mapping.md): XFeat's pretrained CNN frozen, both heads fitted on its features, no end-to-end
+    # training: 17 minutes on the default scene, about twice cpu's error there.
+    "xfeat": TrainConfig(config="cpu", backbone="xfeat", mapping="buffer", buffer_passes=2, head_dilation=5,
+                         head_iters=4000, head_eval_every=1000),
     # The same network trained end to end only: the `cpu` preset before buffer mapping (docs/training.md).
     "cpu-end2end": TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4),
     # Tests: a few hundred iterations on tiny images.
