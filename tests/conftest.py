@@ -42,6 +42,32 @@ def tiny_ckpt(tiny_scene: Path, tmp_path_factory: pytest.TempPathFactory) -> Pat
     return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, scene_fingerprint=fingerprint)
 
 
+# A guard: the run fails when anything under ../shared changed (a test never writes there, whatever its permissions).
+SHARED = Path(__file__).resolve().parents[1].parent / "shared"
+
+
+def _snapshot(root: Path) -> dict[str, tuple[int, int]]:
+    if not root.is_dir():
+        return {}
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns) for p in sorted(root.rglob("*"))}
+
+
+def pytest_configure(config):
+    if not hasattr(config, "workerinput"):  # the controller (or the only process) takes the snapshot
+        config._shared_snapshot = _snapshot(SHARED)
+
+
+def pytest_sessionfinish(session, exitstatus):
+    before = getattr(session.config, "_shared_snapshot", None)
+    if before is None:
+        return
+    after = _snapshot(SHARED)
+    changed = sorted(set(before) ^ set(after) | {k for k in set(before) & set(after) if before[k] != after[k]})
+    if changed:
+        print(f"\nthe tests changed {len(changed)} paths under {SHARED}: {', '.join(changed[:5])}")
+        session.exitstatus = 1
+
+
 # The costliest test files first (their pytest durations summed, two workers, this machine): pytest-xdist hands
 # out whole files (--dist loadfile) in collection order, so the long ones start early and the short ones fill in at
 # the end; in alphabetical order the longest (test_rerun, test_sfm_unposed) came last and one worker ran on alone.

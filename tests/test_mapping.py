@@ -57,11 +57,20 @@ def test_map_info_json(mapped_temple8):
     assert {"n_train", "n_test", "n_points3D", "mean_track_length", "extent"} <= info.keys()
 
 
-def test_map_refuses_read_only_scene_and_leaves_it_alone():
-    before = sorted(p.name for p in TEMPLE.iterdir())
-    proc = run_cli("map", TEMPLE)
+def test_map_refuses_read_only_scene_and_leaves_it_alone(tmp_path):
+    """On a copy made read-only here (never the shared data: writable on some machines, where map would write)."""
+    import shutil
+
+    scene = tmp_path / "temple"
+    shutil.copytree(TEMPLE, scene)
+    before = sorted(p.name for p in scene.iterdir())
+    scene.chmod(0o555)
+    try:
+        proc = run_cli("map", scene)
+    finally:
+        scene.chmod(0o755)
     assert proc.returncode == 2 and "--out" in proc.stderr and "Traceback" not in proc.stderr
-    assert sorted(p.name for p in TEMPLE.iterdir()) == before
+    assert sorted(p.name for p in scene.iterdir()) == before
 
 
 def test_pair_selection_strategies():

@@ -35,12 +35,30 @@ from pixviz.util.errors import PixvizError
 _logger = logging.getLogger(__name__)
 
 
+# `head_iters 0` / `heat_iters 0`: (passes over the buffer's rows or the cached views, fewest steps, most steps); the
+# steps measured: head 4000 / heatmap 1500 on the default scene's 1.2 M rows and 600 views, 1500 / 600 on templeRing's
+# 0.14 M rows and 72 views (docs/mapping.md).
+HEAD_STEPS = (16, 1500, 4000)
+HEAT_STEPS = (20, 600, 1500)
+
+
+def auto_steps(items: int, batch: int, rule: tuple[float, int, int]) -> int:
+    """Steps for ``rule[0]`` passes over ``items`` in batches of ``batch``, within ``[rule[1], rule[2]]``."""
+    epochs, lo, hi = rule
+    return int(min(max(round(epochs * items / max(batch, 1)), lo), hi))
+
+
+def _heads(conf: TrainConfig, net: NetConfig) -> NetConfig:
+    """``net`` with the recipe's heads, at the recipe's input height (0: ``net``'s)."""
+    return net.replace(head_width=conf.head_width, head_layers=conf.head_layers, head_patch=conf.head_patch,
+                       head_dilation=conf.head_dilation, head_features=conf.head_features,
+                       head_standardize=conf.head_standardize, heat_width=conf.heat_width,
+                       input_height=conf.buffer_height or net.input_height)
+
+
 def head_network(base: PixSelectNet, conf: TrainConfig) -> PixSelectNet:
     """``base``'s weights, frozen, plus a fresh coordinate head (the only trainable part)."""
-    net_conf = base.conf.replace(head_width=conf.head_width, head_layers=conf.head_layers, head_patch=conf.head_patch,
-                                 head_dilation=conf.head_dilation,
-                                 head_features=conf.head_features, head_standardize=conf.head_standardize,
-                                 input_height=conf.buffer_height or base.conf.input_height)
+    net_conf = _heads(conf, base.conf)
     torch.manual_seed(conf.seed)
     model = PixSelectNet(net_conf, base.coord_mean.clone(), float(base.coord_scale))
     state = {k: v for k, v in base.state_dict().items() if not k.startswith("coord_head.")}
@@ -51,22 +69,13 @@ def head_network(base: PixSelectNet, conf: TrainConfig) -> PixSelectNet:
     return model
 
 
-def backbone_net_config(conf: TrainConfig) -> NetConfig:
-    """The network a pretrained backbone's recipe builds: the backbone's config with the recipe's heads."""
-    base = CONFIGS[conf.backbone]
-    return base.replace(head_width=conf.head_width, head_layers=conf.head_layers, head_patch=conf.head_patch,
-                        head_dilation=conf.head_dilation,
-                        head_standardize=conf.head_standardize, heat_width=conf.heat_width,
-                        input_height=conf.buffer_height or base.input_height)
-
-
 def _frozen_base(conf: TrainConfig, scene, scene_dir: Path, out: Path, resume: bool,
                  net_conf: NetConfig | None) -> tuple[PixSelectNet, dict, float]:
     """Step 1: the network to freeze, its checkpoint dict, and the minutes spent training it here."""
     from pixviz.train.loop import main as train_end_to_end
 
     if conf.backbone != "own":
-        net_conf = backbone_net_config(conf)
+        net_conf = _heads(conf, CONFIGS[conf.backbone])
         mean, scale = TrainingSet(scene, net_conf).normalization()
         torch.manual_seed(conf.seed)
         return PixSelectNet(net_conf, torch.as_tensor(mean), scale), {}, 0.0
@@ -135,26 +144,32 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
     buffer_min = (time.perf_counter() - t0) / 60.0
     print(f"pixviz train: buffer of {len(buf):,} pixels ({int(buf.has_xyz_N.sum()):,} at SfM points, "
           f"{buf.nbytes / 1e9:.2f} GB) in {buffer_min:.1f} min", file=sys.stderr)
+    head_fit = conf.head_fit()
+    if not head_fit.iters:
+        head_fit = dataclasses.replace(head_fit, iters=auto_steps(len(buf), head_fit.batch, HEAD_STEPS))
     t1 = time.perf_counter()
     on_log = None
     if conf.head_eval_every > 0 and scene.has_depth and scene.test_names:
         names = scene.test_names[::4]
 
         def on_log(it: int, entry: dict) -> None:
-            if it % conf.head_eval_every == 0 or it == conf.head_iters:
+            if it % conf.head_eval_every == 0 or it == head_fit.iters:
                 entry.update(probe(model, scene, names))
                 _logger.info("head %d: %s", it, entry)
                 print(f"pixviz train: head step {it}: test coordinate error {entry['test_coord_err']:.3f}, "
                       f"median t pixselect {entry['test_t_err_pixselect']:.3f}, dense "
                       f"{entry['test_t_err_dense']:.3f} ({entry['minutes']:.1f} min)", file=sys.stderr)
-    history = fit_head(model, buf, conf.head_fit(), on_log=on_log)
+    history = fit_head(model, buf, head_fit, on_log=on_log)
     head_min = history[-1]["minutes"] if history else (time.perf_counter() - t1) / 60.0
     del buf
     heat_min = 0.0
     if model.backbone is not None:
         t2 = time.perf_counter()
         cache = build_heat_cache(model, data, passes=conf.heat_passes, aug=conf.augment_config(), seed=conf.seed)
-        history += fit_heatmap(model, cache, conf.heat_fit())
+        heat_fit = conf.heat_fit()
+        if not heat_fit.iters:
+            heat_fit = dataclasses.replace(heat_fit, iters=auto_steps(len(cache), heat_fit.batch, HEAT_STEPS))
+        history += fit_heatmap(model, cache, heat_fit)
         del cache
         heat_min = (time.perf_counter() - t2) / 60.0
         print(f"pixviz train: heatmap head fitted in {heat_min:.1f} min", file=sys.stderr)
@@ -164,7 +179,7 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
                     "heatmap": heat_min})
     extra["mapping_minutes"] = minutes
     extra["encoder_from"] = conf.encoder_from
-    save_checkpoint(out, model, scene_fingerprint=scene.fingerprint(), iteration=conf.head_iters, stage="head",
+    save_checkpoint(out, model, scene_fingerprint=scene.fingerprint(), iteration=head_fit.iters, stage="head",
                     finished=True, train_config=dataclasses.asdict(conf),
                     history=list(base_ck.get("history") or []) + history, scene_root=str(scene.root), extra=extra)
     return out

@@ -68,7 +68,7 @@ class TrainConfig:
     head_dilation: int = 1  # cells between the neighbours the head reads
     head_features: Literal["coord", "pyramid"] = "coord"  # what the head reads (pixviz.core.network.NetConfig)
     head_standardize: bool = False  # the head standardizes its inputs by the buffer's statistics
-    head_iters: int = 4000
+    head_iters: int = 4000  # 0: from the buffer's size (buffer_mapping.HEAD_STEPS)
     head_batch: int = 4096
     head_lr: float = 2e-3  # one-cycle peak (AdamW)
     head_rep_max_px: float = 50.0  # the reprojection clamp shrinks from this ...
@@ -79,7 +79,7 @@ class TrainConfig:
     # The heatmap head on a pretrained backbone (pixviz.train.heat_fit): L_sim + lambda_peak * L_peak.
     heat_width: int = 64
     heat_passes: int = 2  # cached views of each train image, the first without augmentation
-    heat_iters: int = 1500
+    heat_iters: int = 1500  # 0: from the views cached (buffer_mapping.HEAT_STEPS)
     heat_batch: int = 8
     heat_lr: float = 2e-3
 
@@ -124,7 +124,7 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     # The fast one (docs/mapping.md): XFeat's pretrained CNN frozen, both heads fitted on its features, no end-to-end
     # training: 17 minutes on the default scene, about twice cpu's error there.
     "xfeat": TrainConfig(config="cpu", backbone="xfeat", mapping="buffer", buffer_passes=2, head_dilation=5,
-                         head_iters=4000, head_eval_every=1000),
+                         head_iters=0, heat_iters=0),
     # The same network trained end to end only: the `cpu` preset before buffer mapping (docs/training.md).
     "cpu-end2end": TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4),
     # Tests: a few hundred iterations on tiny images.
