@@ -141,7 +141,8 @@ def test_train_mapping_buffer_writes_a_checkpoint_that_reloads_with_its_head(tin
     train(conf, tiny_scene, out)
     data = read_checkpoint(out)
     assert data["stage"] == "head" and data["finished"]
-    assert set(data["extra"]["mapping_minutes"]) == {"end2end", "buffer", "head"}
+    assert set(data["extra"]["mapping_minutes"]) == {"end2end", "buffer", "head", "heatmap"}
+    assert data["extra"]["mapping_minutes"]["heatmap"] == 0.0  # the own encoder's heatmap branch is kept as it is
     model, meta = load_checkpoint(out, scene=load_scene(tiny_scene))
     assert model.coord_head is not None and meta["net_config"]["head_width"] == 32
     base, _ = load_checkpoint(tiny_ckpt)

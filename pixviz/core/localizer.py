@@ -245,7 +245,7 @@ class Localizer:
     def strategies(self) -> list[str]:
         """The strategies this localizer can run: the heatmap ones need a network, ``sift`` a mapping database."""
         out = list(HEATMAP_STRATEGIES) if self.has_network else []
-        if self.has_network and self.model.backbone is not None:
+        if getattr(self.model, "backbone", None) is not None:  # (oracle localizers have predictions, no model)
             out.extend(BACKBONE_STRATEGIES)
         if (self.scene.root / DATABASE_NAME).is_file():
             out.append("sift")
