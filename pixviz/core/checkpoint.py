@@ -85,7 +85,10 @@ def read_checkpoint(path: str | Path) -> dict[str, Any]:
         raise PixvizError(f"not a readable checkpoint (truncated or corrupt: {type(e).__name__})", path=path) from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise PixvizError("not a pixviz checkpoint (no 'format: pixviz-checkpoint' entry)", path=path)
-    if int(data.get("version", 0)) > VERSION:
+    version = data.get("version", 0)
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise PixvizError(f"checkpoint version {version!r} is not a number", path=path)
+    if version > VERSION:
         raise PixvizError(f"checkpoint version {data.get('version')} is newer than this pixviz ({VERSION})", path=path)
     for key in ("model", "net_config", "scene_fingerprint"):
         if key not in data:

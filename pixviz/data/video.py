@@ -47,6 +47,8 @@ def sharpness(bgr: np.ndarray) -> float:
 
 def main(conf: FramesConfig, video: Path, scene_dir: Path) -> FramesReport:
     video, scene_dir = Path(video), Path(scene_dir)
+    if conf.every < 0 or (conf.every == 0 and not conf.fps > 0) or conf.max_frames < 1:
+        raise PixvizError("--fps must be > 0 (or --every N >= 1) and --max-frames >= 1")
     if not video.is_file():
         raise PixvizError("video not found", path=video)
     images = scene_dir / "images"

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import ipaddress
 import signal
 import sys
 import threading
@@ -32,12 +33,15 @@ from pixviz.viewer.scene3d import Scene3D
 from pixviz.viewer.split_view import SplitView
 from pixviz.viewer.updates import UpdateQueue
 
-LOOPBACK = ("127.0.0.1", "localhost", "::1")
 _GUI_FIELDS = frozenset(f.name for f in dataclasses.fields(ViewerGui))
 
 
 def is_loopback(host: str) -> bool:
-    return host in LOOPBACK or host.startswith("127.")
+    """A loopback address (127.0.0.0/8, ::1) or ``localhost``; no other name (``127.evil.example`` is not one)."""
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
 
 
 class ViewerApp:
