@@ -442,10 +442,15 @@ def _image_shown(png: bytes, images: list[np.ndarray]) -> tuple[int, float]:
 
     r = _region(_rgb(png), IMAGE_BOX)
     bg = np.median(r[:4, :40].reshape(-1, 3), 0)
-    ys, xs = np.nonzero(np.abs(r - bg).sum(-1) > 40)
-    if len(ys) < 1000:
+    mask = (np.abs(r - bg).sum(-1) > 40).astype(np.uint8)
+    # The image is the largest blob once thin strokes are opened away: the next panel's header text and the
+    # divider lines inside the box are not part of it (they made the bounding box of all changed pixels too big).
+    mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))
+    n, _labels, stats, _ = cv2.connectedComponentsWithStats(mask)
+    if n < 2 or stats[1:, cv2.CC_STAT_AREA].max() < 1000:
         return -1, 0.0
-    crop = cv2.cvtColor(r[ys.min(): ys.max() + 1, xs.min(): xs.max() + 1].astype(np.uint8), cv2.COLOR_RGB2GRAY)
+    x, y, w, h = stats[1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA])), :4]
+    crop = cv2.cvtColor(r[y: y + h, x: x + w].astype(np.uint8), cv2.COLOR_RGB2GRAY)
     corr = []
     for im in images:
         t = cv2.cvtColor(cv2.resize(im, crop.shape[::-1], interpolation=cv2.INTER_AREA), cv2.COLOR_RGB2GRAY)
