@@ -74,11 +74,6 @@ def _frozen_base(conf: TrainConfig, scene, scene_dir: Path, out: Path, resume: b
     """Step 1: the network to freeze, its checkpoint dict, and the minutes spent training it here."""
     from pixviz.train.loop import main as train_end_to_end
 
-    if conf.backbone != "own":
-        net_conf = _heads(conf, CONFIGS[conf.backbone])
-        mean, scale = TrainingSet(scene, net_conf).normalization()
-        torch.manual_seed(conf.seed)
-        return PixSelectNet(net_conf, torch.as_tensor(mean), scale), {}, 0.0
     if conf.encoder_from:
         src = Path(conf.encoder_from)
         data = read_checkpoint(src)
@@ -132,10 +127,18 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
         if ck.get("stage") == "head" and conf.backbone == "own":  # the frozen network is in it: fit the head anew
             conf = dataclasses.replace(conf, encoder_from=str(out))
     torch.set_num_threads(conf.num_threads if conf.num_threads > 0 else max(1, torch.get_num_threads()))
-    base, base_ck, e2e_min = _frozen_base(conf, scene, scene_dir, out, resume, net_conf)
-    model = head_network(base, conf)
     t0 = time.perf_counter()
-    data = TrainingSet(scene, model.conf)
+    if conf.backbone != "own":  # nothing to train first: the heads on the pretrained backbone, built once
+        net_conf = _heads(conf, CONFIGS[conf.backbone])
+        data = TrainingSet(scene, net_conf)
+        mean, scale = data.normalization()
+        torch.manual_seed(conf.seed)
+        model, base_ck, e2e_min = PixSelectNet(net_conf, torch.as_tensor(mean), scale), {}, 0.0
+    else:
+        base, base_ck, e2e_min = _frozen_base(conf, scene, scene_dir, out, resume, net_conf)
+        model = head_network(base, conf)
+        t0 = time.perf_counter()
+        data = TrainingSet(scene, model.conf)
     try:
         buf = build_buffer(model, data, scene, passes=conf.buffer_passes, cells=conf.buffer_cells,
                            aug=conf.augment_config(), seed=conf.seed)
