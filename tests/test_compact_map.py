@@ -47,23 +47,51 @@ def test_a_saved_map_attaches_to_the_same_points_tracks_and_colours(tiny_scene, 
     np.testing.assert_allclose(err, err0, atol=1e-9)
 
 
-def test_keypoints_that_moved_are_not_attached(tiny_scene):
+def test_keypoints_another_cpu_moved_or_renumbered_are_found_again(tiny_scene):
     scene = load_scene(tiny_scene)
     cmap = compact_map.from_reconstruction(scene.reconstruction, scene.fingerprint())
     kps = sfm.database_keypoints(scene.root / sfm.DATABASE_NAME)
-    # A hair (0.01 px, a CPU's rounding): still the same keypoints.
-    nudged = {i: k + 0.01 for i, k in kps.items()}
-    assert compact_map.find_keypoints(cmap, nudged).all()
-    # 0.1 px in half the images: those observations are lost, the map no longer fits, nothing is added.
-    half = sorted(kps)[::2]
-    moved = {i: k + (0.1 if i in half else 0.0) for i, k in kps.items()}
-    found = compact_map.find_keypoints(cmap, moved)
-    assert not found[np.isin(cmap.track_image_T, half)].any() and found[~np.isin(cmap.track_image_T, half)].all()
+    assert np.array_equal(compact_map.find_keypoints(cmap, kps), cmap.track_point2D_T)
+    # A hair (0.01 px) everywhere, 0.3 px on every 10th keypoint, and in half the images one keypoint less near
+    # the start (every later index shifts by one): all found again, at the keypoints where they now are.
+    rng = np.random.default_rng(0)
+    moved, shifted = {}, sorted(kps)[::2]
+    for i, k in kps.items():
+        k = k + 0.01
+        k[::10] += rng.choice([-0.3, 0.3], size=k[::10].shape) / np.sqrt(2)
+        moved[i] = np.delete(k, 3, axis=0) if i in shifted else k
+    index_T = compact_map.find_keypoints(cmap, moved)
+    assert (index_T >= 0).mean() > 0.999 and not np.array_equal(index_T, cmap.track_point2D_T)
+    found = np.flatnonzero(index_T >= 0)
+    uv = np.array([moved[int(cmap.track_image_T[o])][index_T[o]] for o in found])
+    # the keypoint at the stored pixel (of the same orientation, or of its twin at that pixel: the same point)
+    assert np.linalg.norm(uv - cmap.track_uv_T2[found], axis=1).max() <= compact_map.REFIND_PX
     rec = _posed_with_database_keypoints(scene, moved)
     fit = compact_map.attach(cmap, rec)
+    assert fit.ok and fit.found > 0.99 and fit.n_points >= 0.99 * cmap.n_points
+    # Observations lost in a few images (moved 2 px, beyond REFIND_PX): those are dropped, the rest attached.
+    few = sorted(kps)[:3]
+    far = {i: k + (2.0 if i in few else 0.0) for i, k in kps.items()}
+    lost = np.isin(cmap.track_image_T, few)
+    assert 0 < lost.mean() < 1 - compact_map.MIN_FOUND
+    assert np.array_equal(compact_map.find_keypoints(cmap, far) < 0, lost)
+    rec = _posed_with_database_keypoints(scene, far)
+    fit = compact_map.attach(cmap, rec)
+    assert fit.ok and fit.n_observations == (~lost).sum() - _singletons(cmap, ~lost)
+    assert all(e.image_id not in few for p in rec.points3D.values() for e in p.track.elements)
+    # Moved in half the images: the map no longer fits, nothing is added.
+    half = sorted(kps)[::2]
+    rec = _posed_with_database_keypoints(scene, {i: k + (2.0 if i in half else 0.0) for i, k in kps.items()})
+    fit = compact_map.attach(cmap, rec)
     assert not fit.ok and rec.num_points3D() == 0
-    # Fewer keypoints than an observation's index (another extractor): not found either.
-    assert not compact_map.find_keypoints(cmap, {i: k[:1] for i, k in kps.items()}).all()
+    # Another extractor's single keypoint per image: not found.
+    assert (compact_map.find_keypoints(cmap, {i: k[:1] for i, k in kps.items()}) < 0).mean() > 0.99
+
+
+def _singletons(cmap, kept_T) -> int:
+    """Observations kept that belong to points left with fewer than two (which are dropped)."""
+    per_point = np.bincount(cmap.track_point_T[kept_T], minlength=cmap.n_points)
+    return int(per_point[per_point == 1].sum())
 
 
 def test_mapping_with_the_prior_skips_matching_and_makes_the_same_map(tiny_scene, tmp_path):
@@ -111,9 +139,11 @@ def test_an_unreadable_map_names_its_file(tmp_path):
     assert str(bad) in str(e.value)
 
 
-def test_the_shipped_default_map_fits_the_images_synth_renders(tmp_path):
+@pytest.mark.slow
+def test_the_shipped_default_map_fits_every_train_image_synth_renders(tmp_path):
     """examples/default_map.npz against `pixviz synth`'s default scene: the same posed images (fingerprint), and
-    three train images rendered here, one per walk, have SIFT keypoints where the shipped tracks say."""
+    every train image rendered here has SIFT keypoints where the shipped tracks say (at their index, or re-found
+    near their position: another CPU moves some by a fraction of a pixel)."""
     from pixviz.runs import defaults
     from pixviz.synth import generate
     from pixviz.synth.config import preset
@@ -127,19 +157,20 @@ def test_the_shipped_default_map_fits_the_images_synth_renders(tmp_path):
 
     frames = generate.FrameRenderer(conf)
     train = [i for i, (_n, _p, split) in enumerate(frames.items) if split == "train"]
-    picked = [train[0], train[len(train) // 2 + 7], train[-1]]
-    for index in picked:
+    for index in train:
         frames.write(index, tmp_path)
-    names = [frames.items[i][0] for i in picked]
     db = tmp_path / sfm.DATABASE_NAME
     sfm._write_database(db, sfm._train_reconstruction(scene))
     mconf = sfm.MapConfig(max_num_features=conf.max_num_features)
     ext = pycolmap.FeatureExtractionOptions()
     ext.max_image_size, ext.sift.max_num_features = mconf.max_image_size, mconf.max_num_features
-    pycolmap.extract_features(db, tmp_path / "images", image_names=names, extraction_options=ext,
-                              device=pycolmap.Device.cpu)
-    ids = [scene.image(n).image_id for n in names]
-    found = compact_map.find_keypoints(cmap, sfm.database_keypoints(db))
-    mine = np.isin(cmap.track_image_T, ids)
-    assert mine.sum() > 400  # hundreds of observations per image (763 in these three)
-    assert found[mine].mean() >= compact_map.MIN_FOUND
+    pycolmap.extract_features(db, tmp_path / "images", image_names=[frames.items[i][0] for i in train],
+                              extraction_options=ext, device=pycolmap.Device.cpu)
+    assert len(np.unique(cmap.track_image_T)) == len(train) == len(scene.train_names)
+    index_T = compact_map.find_keypoints(cmap, sfm.database_keypoints(db))
+    at_index = (index_T == cmap.track_point2D_T).mean()
+    print(f"shipped map: {100 * at_index:.2f}% of observations at their index, "
+          f"{100 * (index_T >= 0).mean():.2f}% found")
+    assert (index_T >= 0).mean() >= compact_map.MIN_FOUND
+    fit = compact_map.attach(cmap, _posed_with_database_keypoints(scene, sfm.database_keypoints(db)))
+    assert fit.ok and fit.n_points >= 0.95 * cmap.n_points

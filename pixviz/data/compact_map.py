@@ -7,11 +7,14 @@ triangulation (83 + 11 s of the 5.5 min generation on this project's 2 cores, me
 The file (``.npz``) holds the train images' ``scene_fingerprint`` (:meth:`Scene.fingerprint`: names, poses,
 cameras) and, per point, ``xyz_P3`` and ``rgb_P3``; per observation, the point's row (``track_point_T``), the image id
 (``track_image_T``), the keypoint's index in that image (``track_point2D_T``) and its position (``track_uv_T2``,
-COLMAP's pixel convention). Loading checks each observation against the keypoint SIFT finds now at that index: it
-must lie within :data:`MATCH_PX` of the stored position (a CPU whose arithmetic moves keypoints by a hair still
-gets the map; the index is needed as well because SIFT puts keypoints of several orientations at one position).
-Points left with fewer than two observations are dropped; when fewer than :data:`MIN_FOUND` of the observations
-are found, the file does not fit these images and the caller maps from scratch.
+COLMAP's pixel convention). Loading finds each observation among the keypoints SIFT finds now: at its stored index
+when that keypoint lies within :data:`MATCH_PX` of the stored position, else the nearest keypoint within
+:data:`REFIND_PX` (another CPU's arithmetic moves some keypoints by a fraction of a pixel, and one keypoint more or
+less shifts every later index of that image). SIFT puts keypoints of several orientations at one position; an
+observation re-found at the other orientation's keypoint is still the same pixel. Each keypoint serves one
+observation (the first to claim it). Observations not found are dropped, then points left with fewer than two; when
+fewer than :data:`MIN_FOUND` of the observations are found, the file does not fit these images and the caller maps
+from scratch.
 """
 
 from __future__ import annotations
@@ -29,7 +32,9 @@ from pixviz.util.errors import PixvizError
 
 FORMAT_VERSION = 1
 MATCH_PX = 0.05
-MIN_FOUND = 0.99
+REFIND_PX = 0.5
+MIN_FOUND = 0.9
+_CANDIDATES = 4
 _ARRAYS = ("xyz_P3", "rgb_P3", "track_point_T", "track_image_T", "track_point2D_T", "track_uv_T2")
 
 
@@ -112,18 +117,39 @@ class Fit:
 
 
 def find_keypoints(cmap: CompactMap, keypoints: dict[int, np.ndarray]) -> np.ndarray:
-    """Per observation, whether ``keypoints[image][index]`` exists and lies within :data:`MATCH_PX` of the stored
-    position."""
-    found_T = np.zeros(len(cmap.track_image_T), bool)
+    """Per observation, the index of its keypoint in ``keypoints[image]`` (-1: not found; see the module doc)."""
+    index_T = np.full(len(cmap.track_image_T), -1, np.int64)
     for image_id in np.unique(cmap.track_image_T):
-        kps = keypoints.get(int(image_id), np.zeros((0, 2)))
+        kps = np.asarray(keypoints.get(int(image_id), np.zeros((0, 2))), np.float64).reshape(-1, 2)
         sel = np.flatnonzero(cmap.track_image_T == image_id)
-        idx = cmap.track_point2D_T[sel]
-        inside = idx < len(kps)
-        dist = np.full(len(sel), np.inf)
-        dist[inside] = np.linalg.norm(kps[idx[inside]] - cmap.track_uv_T2[sel[inside]], axis=1)
-        found_T[sel] = dist <= MATCH_PX
-    return found_T
+        if not len(kps):
+            continue
+        index_T[sel] = _find_in_image(kps, cmap.track_point2D_T[sel], cmap.track_uv_T2[sel].astype(np.float64))
+    return index_T
+
+
+def _find_in_image(kps_K2: np.ndarray, idx_N: np.ndarray, uv_N2: np.ndarray) -> np.ndarray:
+    import cv2
+
+    out = np.full(len(idx_N), -1, np.int64)
+    inside = idx_N < len(kps_K2)
+    at_index = np.full(len(idx_N), np.inf)
+    at_index[inside] = np.linalg.norm(kps_K2[idx_N[inside]] - uv_N2[inside], axis=1)
+    same = at_index <= MATCH_PX
+    out[same] = idx_N[same]
+    lost = np.flatnonzero(~same)
+    if not len(lost):
+        return out
+    # the nearest free keypoints (a twin at the same pixel may be another observation's already)
+    knn = cv2.BFMatcher(cv2.NORM_L2).knnMatch(uv_N2[lost].astype(np.float32), kps_K2.astype(np.float32),
+                                              k=min(_CANDIDATES, len(kps_K2)))
+    taken = set(out[same].tolist())
+    for row, cands in zip(lost, knn):
+        free = [m.trainIdx for m in cands if m.distance <= REFIND_PX and m.trainIdx not in taken]
+        if free:
+            out[row] = free[0]
+            taken.add(free[0])
+    return out
 
 
 def attach(cmap: CompactMap, rec: pycolmap.Reconstruction) -> Fit:
@@ -132,7 +158,8 @@ def attach(cmap: CompactMap, rec: pycolmap.Reconstruction) -> Fit:
     Nothing is added when the fit is not :attr:`Fit.ok`.
     """
     keypoints = {i: np.array([p.xy for p in img.points2D]).reshape(-1, 2) for i, img in rec.images.items()}
-    found_T = find_keypoints(cmap, keypoints)
+    index_T = find_keypoints(cmap, keypoints)
+    found_T = index_T >= 0
     found = float(np.mean(found_T)) if len(found_T) else 0.0
     if found < MIN_FOUND:
         return Fit(found, 0, 0)
@@ -146,7 +173,7 @@ def attach(cmap: CompactMap, rec: pycolmap.Reconstruction) -> Fit:
             continue
         track = pycolmap.Track()
         for o in obs:
-            track.add_element(int(cmap.track_image_T[o]), int(cmap.track_point2D_T[o]))
+            track.add_element(int(cmap.track_image_T[o]), int(index_T[o]))
         rec.add_point3D(cmap.xyz_P3[row], track, cmap.rgb_P3[row])
         n_obs += len(obs)
     rec.update_point_3d_errors()

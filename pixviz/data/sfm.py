@@ -265,6 +265,7 @@ def _from_prior(scene: Scene, db_path: Path, prior: CompactMap, clock: Stopwatch
         print(f"map: the shipped map does not fit these images ({100 * fit.found:.1f}% of its observations found "
               f"at their keypoints, {100 * compact_map.MIN_FOUND:.0f}% needed); matching instead")
         return None
+    print(f"map: the shipped map fits: {fit.n_points:,} points, {100 * fit.found:.1f}% of its observations found")
     return with_kps
 
 
