@@ -42,12 +42,17 @@ def test_sigkill_during_training_then_resume(tiny_scene, tmp_path):
     assert killed_at is not None, "training ended before it could be killed"
     left = read_checkpoint(ckpt)  # what the kill left loads
     assert not left["finished"] and 30 <= left["iteration"] < 100
-    run_cli("train", tiny_scene, "--out", ckpt, "--config", "tiny", "--iters-3d", "50", "--iters-joint", "50",
-            "--resume", check=True)
+    before = left["history"]
+    assert before and before[-1]["iteration"] <= left["iteration"]
+    proc = run_cli("train", tiny_scene, "--out", ckpt, "--config", "tiny", "--iters-3d", "50", "--iters-joint", "50",
+                   "--resume", check=True)
+    assert f"resuming {ckpt} at iteration {left['iteration']}" in proc.stderr  # not a restart from zero
     done = read_checkpoint(ckpt)
     assert done["finished"] and done["iteration"] == 100
-    its = [h["iteration"] for h in done["history"]]
-    assert its == sorted(its) and its[-1] <= 100  # the curve continues from where the kill left it
+    # the curve continues from where the kill left it: the rows before the kill, unchanged, then only later ones
+    assert done["history"][:len(before)] == before
+    after = [h["iteration"] for h in done["history"][len(before):]]
+    assert after and after[0] > left["iteration"] and after == sorted(after) and after[-1] <= 100
 
 
 def _whole_results(out, names):

@@ -1,6 +1,7 @@
 """The localizer on oracle predictions (exact scene coordinates), results files and evaluation."""
 
 import json
+import os
 
 import numpy as np
 import pycolmap
@@ -245,11 +246,21 @@ def test_cpu_forwards_follow_the_cores_other_processes_leave(tiny_scene, monkeyp
 
 
 def test_a_localizer_leaves_numpy_one_blas_thread(tiny_scene):
-    """numpy's spinning OpenBLAS threads slowed the torch forward after a product 2-3x (pixviz.util.cpu_threads)."""
-    from threadpoolctl import threadpool_info
+    """numpy's spinning OpenBLAS threads slowed the torch forward after a product 2-3x (pixviz.util.cpu_threads).
+    In a fresh process (no thread limits in its environment): more than one BLAS thread before, one after."""
+    import subprocess
+    import sys
 
-    from pixviz.data.scene import load_scene
-
-    Localizer(load_scene(tiny_scene), model=None)
-    blas = [p for p in threadpool_info() if p["user_api"] == "blas"]
-    assert blas and all(p["num_threads"] == 1 for p in blas)
+    code = ("import json, sys; from threadpoolctl import threadpool_info as info\n"
+            "from pixviz.core.localizer import Localizer; from pixviz.data.scene import load_scene\n"
+            "blas = lambda: [p['num_threads'] for p in info() if p['user_api'] == 'blas']\n"
+            "before = blas(); Localizer(load_scene(sys.argv[1]), model=None)\n"
+            "print(json.dumps([before, blas()]))")
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    out = subprocess.run([sys.executable, "-c", code, str(tiny_scene)], capture_output=True, text=True, env=env,
+                         check=True).stdout
+    before, after = json.loads(out.splitlines()[-1])
+    if (os.cpu_count() or 1) < 2:
+        pytest.skip("one core: BLAS runs one thread anyway")
+    assert before and max(before) > 1  # the baseline: numpy would use several
+    assert after and all(n == 1 for n in after)

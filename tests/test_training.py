@@ -219,10 +219,19 @@ def test_ddp_two_cpu_processes_end_with_identical_weights(scene_dir, tmp_path):
     w1 = torch.load(tmp_path / "rank1.pt", weights_only=True)
     for k in w0:
         assert torch.equal(w0[k], w1[k]), k
-    # training happened (weights moved from the initialization), and rank 0 wrote the checkpoint
-    init = PixSelectNet(CONFIGS["tiny"]).state_dict()
-    assert any(not torch.equal(w0[k], init[k]) for k in init if "coord" not in k)
+    # training happened: the weights moved from the initialization the run started from (the same seed, the same
+    # normalization), in the encoder and in both branches; and rank 0 wrote the checkpoint
+    init = _seeded_init(scene_dir, tiny().seed)
+    moved = {k.split(".")[0] for k in init if not torch.equal(w0[k], init[k])}
+    assert {"encoder", "coord_branch", "heatmap_branch"} <= moved, moved
     assert read_checkpoint(tmp_path / "ddp.ckpt")["iteration"] == 6
+
+
+def _seeded_init(scene_dir, seed: int) -> dict[str, torch.Tensor]:
+    """The weights a training of the tiny network with ``seed`` starts from (as :mod:`pixviz.train.loop` makes them)."""
+    mean, scale = TrainingSet(load_scene(scene_dir), CONFIGS["tiny"]).normalization()
+    torch.manual_seed(seed)
+    return PixSelectNet(CONFIGS["tiny"], torch.as_tensor(mean), scale).state_dict()
 
 
 def _ddp_worker(rank, world, port, scene_dir, tmp):
