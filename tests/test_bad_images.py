@@ -37,7 +37,7 @@ def test_bad_images_fail_one_by_one(tiny_scene, tmp_path):
             assert not r.status.startswith("failed: unreadable"), r.status
             assert r.n_keypoints > 0
         else:
-            assert r.status.startswith("failed: unreadable image") and why.split()[0] in r.status, r.status
+            assert r.status.startswith("failed: unreadable image") and why in r.status, r.status
             assert r.to_json()["t_err"] is None
     assert all(not r.status.startswith("failed: unreadable") for n, r in results.items() if n not in names)
 

@@ -106,9 +106,16 @@ def test_oracle_selection_as_written(tiny_scene, tiny_ckpt):
                       r"\((\d+) images\)$", out, re.M)
     assert [r[0] for r in rows] == ["SfM cells", "best 200", "dense"], out
     assert all(int(r[3]) == 2 for r in rows)  # 12 test images, every 6th
-    # The 200 least-error cells of an image have a median error no larger than all its cells', whatever the net.
-    c_err = {r[0]: float(r[2]) for r in rows}
-    assert c_err["best 200"] <= c_err["dense"], out
+    # The script prints what the function gives for the same checkpoint and images (the function itself is checked
+    # on the oracle above, where the three sets differ; the tiny network's images have fewer than 200 cells).
+    from pixviz.core.checkpoint import load_checkpoint
+    from pixviz.core.localizer import Localizer
+    from pixviz.data.scene import load_scene
+
+    example, scene = _example("oracle_selection"), load_scene(tiny_scene)
+    model, _ = load_checkpoint(tiny_ckpt, scene=scene)
+    assert out.strip() == example.report(example.oracle_selection(scene, Localizer(scene, model),
+                                                                  scene.test_names[::6])), out
 
 
 def test_score_vs_error_as_written(tiny_scene, tiny_ckpt):

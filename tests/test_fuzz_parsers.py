@@ -7,6 +7,7 @@ junk, bytes flipped) plus generated text. Sizes are bounded; no other exception 
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -65,29 +66,53 @@ CAMBRIDGE_LINES = (FORMATS / "cambridge_pose_lists" / "ShopFacade" / "dataset_te
 NVM_LINES = (FORMATS / "nvm" / "aachen_cvpr2018_db.nvm").read_text().splitlines()
 
 
-@FUZZ
-@given(text=mutated(CAMBRIDGE_LINES))
-def test_fuzz_cambridge_pose_list(tmp_path, text):
-    path = tmp_path / "dataset_test.txt"
-    path.write_text(text)
-    try:
-        cambridge.read_pose_list(path)
-    except PixvizError as e:
-        check_error(e, path)
-        assert e.line is not None or "not a text file" in str(e) or "not found" in str(e)
+def _both_outcomes(fuzz) -> None:
+    """Run a fuzzer whose examples return "loads" or "error"; over them, both outcomes must occur."""
+    outcomes = {"loads": 0, "error": 0}
+    fuzz(outcomes)
+    assert outcomes["loads"] > 0 and outcomes["error"] > 0, outcomes
 
 
-@FUZZ
-@given(text=mutated(NVM_LINES, max_ops=3))
-def test_fuzz_nvm(tmp_path, text):
-    path = tmp_path / "model.nvm"
-    path.write_text(text)
-    try:
-        model = nvm.read_nvm(path)
-        assert all(0 <= i < len(model.cameras) for p in model.points for i, *_ in p.observations)
-    except PixvizError as e:
-        check_error(e, path)
-        assert e.line is not None
+def test_fuzz_cambridge_pose_list(tmp_path):
+    @FUZZ
+    @given(text=mutated(CAMBRIDGE_LINES))
+    def fuzz(outcomes, text):
+        path = tmp_path / "dataset_test.txt"
+        path.write_text(text)
+        try:
+            poses = cambridge.read_pose_list(path)
+        except PixvizError as e:
+            check_error(e, path)
+            assert e.line is not None or "not a text file" in str(e) or "not found" in str(e)
+            outcomes["error"] += 1
+        else:  # what loads is a pose per data line: a name and a rigid transform with finite numbers
+            for name, pose in poses:
+                R = pose.matrix[:3, :3]
+                assert name and np.isfinite(pose.matrix).all() and np.allclose(R @ R.T, np.eye(3), atol=1e-6)
+            outcomes["loads"] += 1
+
+    _both_outcomes(lambda outcomes: fuzz(outcomes))
+
+
+def test_fuzz_nvm(tmp_path):
+    @FUZZ
+    @given(text=mutated(NVM_LINES, max_ops=3))
+    def fuzz(outcomes, text):
+        path = tmp_path / "model.nvm"
+        path.write_text(text)
+        try:
+            model = nvm.read_nvm(path)
+        except PixvizError as e:
+            check_error(e, path)
+            assert e.line is not None
+            outcomes["error"] += 1
+        else:  # every observation names a camera of the model, every number is finite
+            assert model.cameras
+            assert all(0 <= i < len(model.cameras) for p in model.points for i, *_ in p.observations)
+            assert all(np.isfinite(p.xyz).all() for p in model.points)
+            outcomes["loads"] += 1
+
+    _both_outcomes(lambda outcomes: fuzz(outcomes))
 
 
 @FUZZ
@@ -157,16 +182,27 @@ def model_with_points(tmp_path_factory):
     return root
 
 
-@FUZZ
-@given(which=st.sampled_from(["points3D.txt", "images.txt"]), data=st.data())
-def test_fuzz_colmap_points_and_tracks(tmp_path_factory, model_with_points, which, data):
-    root = tmp_path_factory.mktemp("pts")
-    for f in ("cameras.txt", "images.txt", "points3D.txt"):
-        shutil.copyfile(model_with_points / f, root / f)
-    text = data.draw(mutated((model_with_points / which).read_text().splitlines()))
-    (root / which).write_text(text)
-    try:
-        load_scene(root)
-    except PixvizError as e:
-        check_error(e, root / which)
-        assert e.line is not None, str(e)
+@pytest.mark.parametrize("which", ["points3D.txt", "images.txt"])
+def test_fuzz_colmap_points_and_tracks(tmp_path_factory, model_with_points, which):
+    @FUZZ
+    @given(data=st.data())
+    def fuzz(outcomes, data):
+        root = tmp_path_factory.mktemp("pts")
+        for f in ("cameras.txt", "images.txt", "points3D.txt"):
+            shutil.copyfile(model_with_points / f, root / f)
+        text = data.draw(mutated((model_with_points / which).read_text().splitlines()))
+        (root / which).write_text(text)
+        try:
+            scene = load_scene(root)
+        except PixvizError as e:
+            check_error(e, root / which)
+            assert e.line is not None, str(e)
+            outcomes["error"] += 1
+        else:  # every track element names an image of the model and a keypoint it has
+            rec = scene.reconstruction
+            for point in rec.points3D.values():
+                for el in point.track.elements:
+                    assert el.image_id in rec.images and el.point2D_idx < len(rec.images[el.image_id].points2D)
+            outcomes["loads"] += 1
+
+    _both_outcomes(lambda outcomes: fuzz(outcomes))

@@ -7,7 +7,7 @@ import numpy as np
 import pycolmap
 import pytest
 
-from pixviz.core.localizer import Localizer, Prediction, QueryGT, localize_prediction
+from pixviz.core.localizer import Prediction, QueryGT, localize_prediction
 from pixviz.core.pnp import PnPConfig
 from pixviz.core.selection import SelectConfig
 from pixviz.data.geometry import Pose, unproject

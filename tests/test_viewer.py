@@ -218,7 +218,14 @@ def test_send_to_rerun_writes_a_recording(app):
     path = Path(where)
     assert path.is_file() and path.resolve().is_relative_to(app.export_root)
     app.rerun.stop()
-    assert path.stat().st_size > 1000
+    from pixviz.rerun_log.readback import read_recording
+
+    c = read_recording(path)  # the selected query, at step 0: its image, and slot A's keypoints and inliers
+    r = app.results["A"]
+    assert c.application_id == "pixviz" and c.at("/world/query/label", "Points3D:labels", 0) == [app.selected]
+    assert c.count("/world/query/gt/image", "EncodedImage:blob", 0) == 1
+    kp = "/world/query/gt/A/keypoints"
+    assert c.count(kp, "Points2D:positions", 0) == r.n_keypoints > 0 and sum(c.at(kp, "inlier", 0)) == r.n_inliers
 
 
 def test_no_checkpoint_and_no_database_is_a_user_error(wall, tmp_path):

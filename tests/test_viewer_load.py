@@ -41,6 +41,8 @@ RECONNECT_AFTER = 10
 WAIT = 90.0  # seconds any one expected message may take (a generous bound; correctness never depends on it)
 KPS_POOL = list(range(20, 1201, 10))  # the wall scene's network has 40 x 30 = 1200 cells: random picks exactly K
 MAX_RSS_GROWTH_MB = 250  # both rounds, from a warmed-up server (the engine may keep up to 4096 results)
+MAX_MESSAGES_PER_CHANGE = 80  # received by all clients after their replays, per change (measured: 36)
+MAX_FRAMES_TO_SEEN = 40  # frames a client reads until its change shows (measured: median 2, at most 11)
 MAX_ROUND_GROWTH_MB = 120  # the second round over the first (measured: -10 to +58 MB): nothing piles up per round
 
 
@@ -92,6 +94,7 @@ class ViserClient:
     def __init__(self, url: str) -> None:
         self.ws_url = url.replace("http://", "ws://")
         self.sent = self.received = self.frames = 0
+        self.after_replay = 0  # messages received once the replay was done (the updates of every change)
         self.ws = None
 
     def connect(self) -> ViserClient:
@@ -139,6 +142,7 @@ class ViserClient:
         self.frames += 1
         for m in decode_frame(frame):
             self.received += 1
+            self.after_replay += self.replayed
             kind = m["type"]
             if kind == "ReplayDoneMessage":
                 self.replayed = True
@@ -185,9 +189,10 @@ def run_client(role: str, url: str, h: Handles, names: list[str], seed: int, out
     """``N_CHANGES`` changes of the inputs ``role`` owns, each waited for; a reconnect after ``RECONNECT_AFTER``."""
     rng = random.Random(seed)
     c = ViserClient(url).connect()
-    latencies, last = [], {}
+    latencies, frames, last = [], [], {}
     try:
         for i in range(N_CHANGES):
+            frames_before = c.frames
             if role == "selector":
                 current = c.value(h.query)
                 name = rng.choice([n for n in names if n != current])
@@ -218,6 +223,7 @@ def run_client(role: str, url: str, h: Handles, names: list[str], seed: int, out
                                  f"change {i}: scene node {node} visible={on}")
                 last[uuid] = on
             latencies.append(got - sent)
+            frames.append(c.frames - frames_before)
             if i + 1 == RECONNECT_AFTER:  # leave, come back: the replay shows this client's inputs as it left them
                 c.close()
                 c.connect()
@@ -228,7 +234,7 @@ def run_client(role: str, url: str, h: Handles, names: list[str], seed: int, out
                     assert c.value(h.kps_a if role == "kps_a" else h.kps_b) == last["kps"]
                 else:
                     assert all(c.value(uuid) is on for uuid, on in last.items())
-        out.update(client=c, latencies=latencies, last=last)
+        out.update(client=c, latencies=latencies, frames=frames, last=last)
     except BaseException as e:  # noqa: BLE001 - reported by the test
         out["error"] = f"client {role}: {e!r}"
         c.close()
@@ -320,9 +326,15 @@ def test_viewer_under_load_with_real_websocket_clients(app, capsys):
     assert len(lat) == 2 * N_CLIENTS * N_CHANGES
     clients = [o["client"] for o in outs] + [warm, late]
     sent, received = sum(c.sent for c in clients), sum(c.received for c in clients)
+    per_change = sum(c.after_replay for c in clients) / len(lat)
+    frames_to_seen = np.array([x for o in outs for x in o["frames"]])
+    # bounded by counts, not seconds: the updates a change costs all clients together, and the frames a client
+    # reads from sending a change to seeing its effect (the other clients' changes arrive in between)
+    assert per_change <= MAX_MESSAGES_PER_CHANGE and frames_to_seen.max() <= MAX_FRAMES_TO_SEEN, (
+        per_change, frames_to_seen.max())
     with capsys.disabled():
         print(f"\nviewer load: {N_CLIENTS} clients x {N_CHANGES} changes (a reconnect each), 2 rounds "
               f"({took1:.1f} s, {took2:.1f} s); messages sent {sent}, received {received} (in "
               f"{sum(c.frames for c in clients)} frames); server errors {len(app.errors)}; memory growth "
-              f"{total_mb:.1f} MB (second round {second_mb:+.1f} MB; replay buffer {kept1} -> {kept2} messages); update seen by the clients: median "
-              f"{np.median(lat):.0f} ms, p95 {np.percentile(lat, 95):.0f} ms (n={len(lat)})")
+              f"{total_mb:.1f} MB (second round {second_mb:+.1f} MB; replay buffer {kept1} -> {kept2} messages); {per_change:.0f} messages per change; update seen by the clients after "
+              f"{np.median(frames_to_seen):.0f} frames (median), median {np.median(lat):.0f} ms, p95 {np.percentile(lat, 95):.0f} ms (n={len(lat)})")
