@@ -174,3 +174,20 @@ def test_the_shipped_default_map_fits_every_train_image_synth_renders(tmp_path):
     assert (index_T >= 0).mean() >= compact_map.MIN_FOUND
     fit = compact_map.attach(cmap, _posed_with_database_keypoints(scene, sfm.database_keypoints(db)))
     assert fit.ok and fit.n_points >= 0.95 * cmap.n_points
+
+
+def test_a_database_keypoint_blob_of_the_wrong_size_names_the_database(tiny_scene, tmp_path):
+    import sqlite3
+
+    db = tmp_path / sfm.DATABASE_NAME
+    shutil.copyfile(tiny_scene / sfm.DATABASE_NAME, db)
+    assert len(sfm.database_keypoints(db)) == len(load_scene(tiny_scene).train_names)
+    con = sqlite3.connect(db)  # one image's blob cut short (its rows and cols say more)
+    (image_id, data), = con.execute("SELECT image_id, data FROM keypoints LIMIT 1").fetchall()
+    with con:
+        con.execute("UPDATE keypoints SET data = ? WHERE image_id = ?", (data[:-5], image_id))
+    con.execute("PRAGMA journal_mode=DELETE")  # out of the WAL into the file (the reader opens it immutable)
+    con.close()
+    with pytest.raises(PixvizError, match=f"keypoints of image {image_id} are not") as e:
+        sfm.database_keypoints(db)
+    assert e.value.path == db and "\n" not in str(e.value)

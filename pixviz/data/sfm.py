@@ -121,8 +121,14 @@ def database_keypoints(db_path: Path) -> dict[int, np.ndarray]:
     out = {}
     with read_only_database(db_path) as con:
         for image_id, rows, cols, data in con.execute("SELECT image_id, rows, cols, data FROM keypoints"):
-            kps = np.frombuffer(data, np.float32).reshape(rows, cols) if rows else np.zeros((0, 2), np.float32)
-            out[int(image_id)] = kps[:, :2].astype(np.float64)
+            if not rows:
+                out[int(image_id)] = np.zeros((0, 2))
+                continue
+            if cols not in (2, 4, 6) or not isinstance(data, bytes) or len(data) != 4 * rows * cols:
+                raise PixvizError(f"keypoints of image {image_id} are not COLMAP's float32 rows ({rows} x {cols}, "
+                                  f"{len(data) if isinstance(data, bytes) else type(data).__name__} bytes)",
+                                  path=db_path)
+            out[int(image_id)] = np.frombuffer(data, np.float32).reshape(rows, cols)[:, :2].astype(np.float64)
     return out
 
 
