@@ -337,3 +337,28 @@ def test_nvm_bad_or_missing_focal_names_the_line(tmp_path, focal, match):
     with pytest.raises(PixvizError, match=match) as e:
         nvm.read_nvm(bad)
     assert e.value.line == 5 and e.value.path == bad
+
+
+@pytest.mark.parametrize("bad", ["../../secret.png", "/etc/passwd", "sub/../../x.png", "C:/x.png"])
+def test_image_names_that_leave_the_image_folder_are_refused(tmp_path, bad):
+    """A name is joined to the scene's image folder: absolute ones and ``..`` would read (and the viewer serve)
+    files outside it."""
+    _temple_copy(tmp_path)
+    lines = (tmp_path / "images.txt").read_text().splitlines()
+    k = next(i for i, line in enumerate(lines) if line.endswith("templeR0002.png"))
+    lines[k] = lines[k].replace("templeR0002.png", bad)
+    (tmp_path / "images.txt").write_text("\n".join(lines) + "\n")
+    with pytest.raises(PixvizError, match="not a path inside the scene's image folder") as e:
+        load_scene(tmp_path)
+    assert e.value.path == tmp_path / "images.txt" and e.value.line == k + 1
+    # a Cambridge pose list: the same, at its line (a Windows path keeps its last two parts, which must stay inside)
+    rows = (LISTS / "ShopFacade" / "dataset_test.txt").read_text().splitlines()[:6]
+    rows[4] = "seq1/../../frame.png " + rows[4].split(" ", 1)[1]
+    (tmp_path / "dataset_test.txt").write_text("\n".join(rows) + "\n")
+    with pytest.raises(PixvizError, match="not a path inside") as e:
+        cambridge.read_pose_list(tmp_path / "dataset_test.txt")
+    assert e.value.line == 5
+    rows[4] = "D:/data/../frame.png " + rows[4].split(" ", 1)[1]
+    (tmp_path / "dataset_test.txt").write_text("\n".join(rows) + "\n")
+    with pytest.raises(PixvizError, match="not a path inside"):
+        cambridge.read_pose_list(tmp_path / "dataset_test.txt")

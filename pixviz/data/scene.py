@@ -184,6 +184,19 @@ class Scene:
             raise PixvizError(f"malformed legend ({e})", path=path) from None
 
 
+def _check_model_name(name: str, model_dir: Path) -> None:
+    text = model_dir / "images.txt"
+    if not text.is_file():
+        splits.check_image_name(name, path=model_dir / "images.bin")
+        return
+    try:
+        splits.check_image_name(name, path=text)
+    except PixvizError:  # name the line: an image's first line ends with its name
+        with open(text, encoding="utf-8", errors="replace") as f:
+            line = next((k for k, row in enumerate(f, start=1) if row.split()[-1:] == [name]), None)
+        splits.check_image_name(name, path=text, line=line)
+
+
 def _split_from_files(root: Path, names: list[str]) -> tuple[list[str], list[str], str]:
     known = set(names)
     train_f, test_f = root / "train.txt", root / "test.txt"
@@ -224,6 +237,8 @@ def load_scene(root: str | Path) -> Scene:
     names = sorted(img.name for img in rec.images.values())
     if not names:
         raise PixvizError("the model has no images", path=model_dir)
+    for name in names:
+        _check_model_name(name, model_dir)
     train, test, source = _split_from_files(root, names)
     return Scene(root, rec, image_dir, train, test, kind="colmap", model_dir=model_dir, split_source=source)
 

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pixviz.data.formats import splits
 from pixviz.data.geometry import Pose, quat_to_rotmat
 from pixviz.util.errors import PixvizError
 
@@ -59,7 +60,9 @@ def read_pose_list(path: Path) -> list[tuple[str, Pose]]:
         center, q = values[:3], values[3:]
         if not math.isclose(float(np.linalg.norm(q)), 1.0, abs_tol=1e-2):
             raise PixvizError(f"quaternion norm {np.linalg.norm(q):.4f} is not 1", path=path, line=lineno)
-        out.append((normalize_name(fields[0]), Pose.from_center(quat_to_rotmat(q), center)))
+        name = normalize_name(fields[0])
+        splits.check_image_name(name, path=path, line=lineno)
+        out.append((name, Pose.from_center(quat_to_rotmat(q), center)))
     return out
 
 

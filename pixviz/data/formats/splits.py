@@ -2,7 +2,8 @@
 
 from __future__ import annotations
 
-from pathlib import Path
+import re
+from pathlib import Path, PurePosixPath
 
 from pixviz.util.errors import PixvizError
 
@@ -26,6 +27,18 @@ def read_split(path: Path, known_names: set[str] | None = None) -> list[str]:
             raise PixvizError(f"image {name!r} is not in the scene's model", path=path, line=lineno)
         names.append(name)
     return names
+
+
+def check_image_name(name: str, *, path: Path, line: int | None = None) -> None:
+    """An image name is a path relative to the scene's image folder that stays inside it (not absolute, no ``..``).
+
+    Raises:
+        PixvizError: naming ``path`` (and ``line``) where the name was read.
+    """
+    parts = PurePosixPath(name.replace("\\", "/")).parts
+    if not name.strip() or name.startswith(("/", "\\")) or re.match(r"^[A-Za-z]:", name) or ".." in parts:
+        raise PixvizError(f"image name {name!r} is not a path inside the scene's image folder (absolute or with ..)",
+                          path=path, line=line)
 
 
 def write_split(path: Path, names: list[str]) -> None:
