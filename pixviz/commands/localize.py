@@ -24,12 +24,18 @@ def add_localization_args(p: argparse.ArgumentParser) -> None:
 
 
 def localization_config(args: argparse.Namespace):
-    from pixviz.core.pnp import PnPConfig
-    from pixviz.core.selection import SelectConfig
+    """The selection and PnP settings given on the command line, checked (a bad value is a one-line error)."""
+    from pixviz.core.pnp import PnPConfig, pnp_problem
+    from pixviz.core.selection import SelectConfig, select_problem
     from pixviz.runs.localize_split import LocalizeConfig
+    from pixviz.util.errors import PixvizError
 
-    return LocalizeConfig(select=dataclass_from_args(SelectConfig(), args), pnp=dataclass_from_args(PnPConfig(), args),
-                          device=args.device)
+    select, pnp = dataclass_from_args(SelectConfig(), args), dataclass_from_args(PnPConfig(), args)
+    problem = select_problem(select) or pnp_problem(pnp)
+    if problem:
+        raise PixvizError(f"invalid setting: {problem}")
+    return LocalizeConfig(select=select, pnp=pnp, device=args.device)
+
 
 HELP = "localize the test split with a checkpoint"
 

@@ -34,6 +34,19 @@ class PnPConfig:
     seed: int = 0
 
 
+def pnp_problem(conf: PnPConfig) -> str | None:
+    """Why ``conf`` cannot run, or None."""
+    if conf.backend not in BACKENDS:
+        return f"unknown PnP backend {conf.backend!r}"
+    if not (np.isfinite(conf.reproj_threshold) and conf.reproj_threshold > 0):
+        return f"reprojection threshold {conf.reproj_threshold} must be > 0"
+    if conf.iterations < 1:
+        return f"RANSAC iterations {conf.iterations} < 1"
+    if not (np.isfinite(conf.confidence) and 0 < conf.confidence < 1):
+        return f"RANSAC confidence {conf.confidence} must lie in (0, 1)"
+    return None
+
+
 @dataclass
 class PnPResult:
     pose: Pose | None

@@ -15,8 +15,9 @@ Strategies (``--select``):
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from scipy.ndimage import maximum_filter
@@ -81,6 +82,40 @@ class SelectConfig:
         """Whether the query's SIFT runs only where the heatmap keeps (a guided strategy with the heatmap filter and
         ``guided_extract`` "kept")."""
         return self.strategy in ("guided", "guided_noprior") and self.guided_extract == "kept"
+
+
+def _finite(x: float) -> bool:
+    return bool(np.isfinite(x))
+
+
+# (what, holds for a valid config): checked in order; the first that fails is the reason
+_SELECT_RULES: tuple[tuple[str, Any], ...] = (
+    ("threshold is not a number", lambda s: _finite(s.threshold)),
+    ("NMS radius {nms} < 0", lambda s: s.nms >= 0),
+    ("max keypoints {max_kps} < 1", lambda s: s.max_kps >= 1),
+    ("high threshold {high_threshold} is not a number", lambda s: _finite(s.high_threshold)),
+    ("low score {low_score} is not a number", lambda s: _finite(s.low_score)),
+    ("low band {low_band} must be a number >= 0", lambda s: _finite(s.low_band) and s.low_band >= 0),
+    ("dense count {dense_count} < 1", lambda s: s.dense_count >= 1),
+    ("guided threshold {guided_threshold} is not a number", lambda s: _finite(s.guided_threshold)),
+    ("guided max keypoints {guided_max_kps} < 1", lambda s: s.guided_max_kps >= 1),
+    ("guided radius {guided_radius} must be a number >= 0 (0: automatic)",
+     lambda s: _finite(s.guided_radius) and s.guided_radius >= 0),
+    ("guided ratio {guided_ratio} must lie in (0, 1]", lambda s: _finite(s.guided_ratio) and 0 < s.guided_ratio <= 1),
+    ("guided candidates {guided_candidates} < 0", lambda s: s.guided_candidates >= 0),
+    ("SIFT max size {sift_max_size} < 16", lambda s: s.sift_max_size >= 16),
+    ("SIFT first octave {sift_first_octave} < -1", lambda s: s.sift_first_octave >= -1),
+)
+
+
+def select_problem(conf: SelectConfig) -> str | None:
+    """Why ``conf`` cannot run, or None (the viewer shows it as a failed result, the commands exit 2)."""
+    if conf.strategy not in STRATEGIES:
+        return f"unknown strategy {conf.strategy!r}"
+    for what, holds in _SELECT_RULES:
+        if not holds(conf):
+            return what.format(**dataclasses.asdict(conf))
+    return None
 
 
 def nms_maxima(heatmap_hw: np.ndarray, radius: int) -> np.ndarray:

@@ -14,11 +14,9 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from pixviz.core.localizer import Localizer, QueryResult, failed_result
-from pixviz.core.pnp import BACKENDS, PnPConfig
-from pixviz.core.selection import STRATEGIES, SelectConfig
+from pixviz.core.pnp import PnPConfig, pnp_problem
+from pixviz.core.selection import SelectConfig, select_problem
 from pixviz.util.lru import LRUCache
 
 _logger = logging.getLogger(__name__)
@@ -45,22 +43,7 @@ class Settings:
 
 def validate(settings: Settings) -> str | None:
     """Why these settings cannot run (a failed result says so), or None."""
-    s, p = settings.select, settings.pnp
-    if s.strategy not in STRATEGIES:
-        return f"unknown strategy {s.strategy!r}"
-    if p.backend not in BACKENDS:
-        return f"unknown PnP backend {p.backend!r}"
-    if not np.isfinite(s.threshold):
-        return "threshold is not a number"
-    if s.nms < 0:
-        return f"NMS radius {s.nms} < 0"
-    if s.max_kps < 1:
-        return f"max keypoints {s.max_kps} < 1"
-    if not (np.isfinite(p.reproj_threshold) and p.reproj_threshold > 0):
-        return f"reprojection threshold {p.reproj_threshold} must be > 0"
-    if p.iterations < 1:
-        return f"RANSAC iterations {p.iterations} < 1"
-    return None
+    return select_problem(settings.select) or pnp_problem(settings.pnp)
 
 
 def failed_under(loc: Localizer, name: str, settings: Settings, reason: str) -> QueryResult:
