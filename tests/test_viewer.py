@@ -213,6 +213,41 @@ def test_export_stays_inside_its_folder(app, tmp_path):
     assert all(p.resolve().is_relative_to(root) for p in out.rglob("*"))
 
 
+def _handshake(port: int, headers: dict[str, str]) -> int:
+    """The HTTP status of a websocket upgrade to the viewer with these headers (as a browser would send it)."""
+    import socket
+
+    lines = ["GET / HTTP/1.1", "Upgrade: websocket", "Connection: Upgrade", "Sec-WebSocket-Version: 13",
+             "Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==", f"Sec-WebSocket-Protocol: viser-v{viser.__version__}",
+             *(f"{k}: {v}" for k, v in headers.items())]
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+        sock.sendall(("\r\n".join(lines) + "\r\n\r\n").encode())
+        return int(sock.recv(1024).split(b" ", 2)[1])
+
+
+def test_websockets_from_other_sites_are_refused(wall, tmp_path):
+    """A page of another site open in the user's browser must not drive the viewer (cross-site websocket)."""
+    from pixviz.viewer.origin import origin_allowed
+
+    app = ViewerApp(wall, OracleLocalizer(wall), host="127.0.0.1", port=free_port(), export_dir=tmp_path,
+                    allowed_origins=("http://notebook.example:8888",))
+    try:
+        own = f"127.0.0.1:{app.port}"
+        assert _handshake(app.port, {"Host": own, "Origin": f"http://{own}"}) == 101  # the viewer's own page
+        assert _handshake(app.port, {"Host": f"localhost:{app.port}", "Origin": f"http://localhost:{app.port}"}) == 101
+        assert _handshake(app.port, {"Host": own}) == 101  # no Origin: not a browser
+        assert _handshake(app.port, {"Host": own, "Origin": "http://notebook.example:8888"}) == 101  # listed
+        assert _handshake(app.port, {"Host": own, "Origin": "http://evil.example"}) == 403
+        assert _handshake(app.port, {"Host": own, "Origin": "null"}) == 403  # a sandboxed frame or a file
+        rebound = f"evil.example:{app.port}"  # DNS rebinding: same-origin with itself, not with the viewer
+        assert _handshake(app.port, {"Host": rebound, "Origin": f"http://{rebound}"}) == 403
+        assert http_ok(app.url)  # the page itself is still served
+    finally:
+        app.stop()
+    assert origin_allowed("http://10.0.0.5:8080", "10.0.0.5:8080", bind_host="10.0.0.5")  # --host 10.0.0.5
+    assert not origin_allowed("http://10.0.0.6:8080", "10.0.0.6:8080", bind_host="10.0.0.5")
+
+
 def test_send_to_rerun_writes_a_recording(app):
     where = app.send_to_rerun()
     path = Path(where)

@@ -28,6 +28,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--port", type=int, default=8080, help="port (default: 8080; the next free one if taken)")
     p.add_argument("--rerun", action="store_true", help="also start a Rerun web viewer (on 127.0.0.1) that "
                                                         "'Send to Rerun' streams to")
+    p.add_argument("--allow-origin", action="append", default=[], metavar="URL",
+                   help="a web origin (http://host:port) whose pages may connect besides the viewer's own page "
+                        "(repeatable; websockets from other sites are refused)")
     p.add_argument("--export-dir", type=Path, default=None,
                    help="root folder of the GUI's Export (default: ./pixviz-export)")
     add_localization_args(p)
@@ -43,7 +46,8 @@ def run(args: argparse.Namespace) -> int:
     if scene is None:
         scene, ckpt = default_scene_and_checkpoint()
     return serve(scene, ckpt, host=args.host, port=args.port, device=conf.device, rerun=args.rerun,
-                 settings=Settings(conf.select, conf.pnp), export_dir=args.export_dir)
+                 settings=Settings(conf.select, conf.pnp), export_dir=args.export_dir,
+                 allowed_origins=tuple(args.allow_origin))
 
 
 def default_scene_and_checkpoint() -> tuple[Path, Path]:
@@ -57,7 +61,8 @@ def default_scene_and_checkpoint() -> tuple[Path, Path]:
 
 
 def open_app(scene_dir: Path, ckpt: Path | None, *, host: str = "127.0.0.1", port: int = 8080, device: str = "auto",
-             rerun: bool = False, settings=None, export_dir: Path | None = None):
+             rerun: bool = False, settings=None, export_dir: Path | None = None,
+             allowed_origins: tuple[str, ...] = ()):
     """Load the scene and checkpoint and start a :class:`~pixviz.viewer.debugger.ViewerApp` (not blocking)."""
     from pixviz.core.localizer import Localizer
     from pixviz.data.scene import load_scene
@@ -72,16 +77,18 @@ def open_app(scene_dir: Path, ckpt: Path | None, *, host: str = "127.0.0.1", por
     else:
         loc = Localizer(scene, model=None)
     try:
-        return ViewerApp(scene, loc, host=host, port=port, settings=settings, export_dir=export_dir, rerun=rerun)
+        return ViewerApp(scene, loc, host=host, port=port, settings=settings, export_dir=export_dir, rerun=rerun,
+                         allowed_origins=allowed_origins)
     except OSError as e:
         raise PixvizError(f"cannot serve on {host}:{port} ({e})") from None
 
 
 def serve(scene_dir: Path, ckpt: Path | None, *, host: str = "127.0.0.1", port: int = 8080, device: str = "auto",
-          rerun: bool = False, settings=None, export_dir: Path | None = None, rrd: Path | None = None) -> int:
+          rerun: bool = False, settings=None, export_dir: Path | None = None, rrd: Path | None = None,
+          allowed_origins: tuple[str, ...] = ()) -> int:
     """Start the viewer and block until Ctrl-C."""
     app = open_app(scene_dir, ckpt, host=host, port=port, device=device, rerun=rerun, settings=settings,
-                   export_dir=export_dir)
+                   export_dir=export_dir, allowed_origins=allowed_origins)
     return serve_app(app, rrd=rrd)
 
 

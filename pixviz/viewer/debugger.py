@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import ipaddress
 import signal
 import sys
 import threading
@@ -27,6 +26,7 @@ from pixviz.viewer.compute import Engine, Settings
 from pixviz.viewer.controls import initial_settings
 from pixviz.viewer.export import safe_export_dir, write_export
 from pixviz.viewer.gui import SceneSummary, ViewerGui, build_gui, guarded
+from pixviz.viewer.origin import is_loopback, refusing_foreign_origins
 from pixviz.viewer.query_view import QueryView
 from pixviz.viewer.rerun_bridge import RerunLink
 from pixviz.viewer.scene3d import Scene3D
@@ -34,14 +34,6 @@ from pixviz.viewer.split_view import SplitView
 from pixviz.viewer.updates import UpdateQueue
 
 _GUI_FIELDS = frozenset(f.name for f in dataclasses.fields(ViewerGui))
-
-
-def is_loopback(host: str) -> bool:
-    """A loopback address (127.0.0.0/8, ::1) or ``localhost``; no other name (``127.evil.example`` is not one)."""
-    try:
-        return ipaddress.ip_address(host).is_loopback
-    except ValueError:
-        return host == "localhost"
 
 
 class ViewerApp:
@@ -57,11 +49,14 @@ class ViewerApp:
         export_dir: Root folder of "Export" (GUI names are folders inside it, never outside).
         rerun: Start a Rerun web viewer on 127.0.0.1 and stream "Send to Rerun" there.
         queries: The queries offered (default: the test split, or every image when there is none).
+        allowed_origins: Web origins (``http://host:port``) whose pages may connect besides the viewer's own
+            (:mod:`pixviz.viewer.origin`).
     """
 
     def __init__(self, scene, localizer: Localizer, *, host: str = "127.0.0.1", port: int = 8080,
                  settings: Settings | None = None, settings_b: Settings | None = None,
-                 export_dir: str | Path | None = None, rerun: bool = False, queries: list[str] | None = None) -> None:
+                 export_dir: str | Path | None = None, rerun: bool = False, queries: list[str] | None = None,
+                 allowed_origins: tuple[str, ...] = ()) -> None:
         self.scene = scene
         self.engine = Engine(localizer)
         self.strategies = self.engine.strategies()
@@ -80,7 +75,8 @@ class ViewerApp:
         self.updates = UpdateQueue()
         self._lock = self.updates.lock  # also serializes selection, ordering, split results, export and Rerun
         a, b = initial_settings(settings, settings_b, self.strategies)
-        self.server = viser.ViserServer(host=host, port=port, verbose=False)
+        with refusing_foreign_origins(bind_host=host, allowed=tuple(allowed_origins)):
+            self.server = viser.ViserServer(host=host, port=port, verbose=False)
         self.port = self.server.get_port()
         exposed = None if is_loopback(host) else f"{host}:{self.port}"
         summary = SceneSummary(Path(scene.root).name, len(scene.train_names), len(self.names), scene.num_points3D,
