@@ -42,3 +42,9 @@ def test_a_checkpoint_whose_version_is_not_a_number_is_refused(tmp_path):
     with pytest.raises(PixvizError, match="version") as e:
         read_checkpoint(path)
     assert str(path) in str(e.value)
+
+
+def test_every_test_runs_under_a_timeout(request):
+    """pytest-timeout is loaded and the suite has a global per-test limit (a hung test fails with its name)."""
+    assert request.config.pluginmanager.hasplugin("timeout")
+    assert 0 < float(request.config.getini("timeout")) <= 900

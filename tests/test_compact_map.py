@@ -140,6 +140,7 @@ def test_an_unreadable_map_names_its_file(tmp_path):
 
 
 @pytest.mark.slow
+@pytest.mark.timeout(1200)
 def test_the_shipped_default_map_fits_every_train_image_synth_renders(tmp_path):
     """examples/default_map.npz against `pixviz synth`'s default scene: the same posed images (fingerprint), and
     every train image rendered here has SIFT keypoints where the shipped tracks say (at their index, or re-found
