@@ -206,3 +206,52 @@ def test_fuzz_colmap_points_and_tracks(tmp_path_factory, model_with_points, whic
             outcomes["loads"] += 1
 
     _both_outcomes(lambda outcomes: fuzz(outcomes))
+
+
+def test_fuzz_colmap_binary_model(tmp_path_factory, model_with_points):
+    """A binary model with counts, bytes or lengths corrupted: loads or a one-line error naming the file; never a
+    hang (pycolmap trusted a count of 2**40 and allocated for it) or a crash."""
+    import pycolmap
+
+    from pixviz.data.formats.colmap import read_model
+
+    base = tmp_path_factory.mktemp("bin_base")
+    pycolmap.Reconstruction(model_with_points).write_binary(base)
+    files = sorted(p.name for p in base.glob("*.bin"))
+
+    @FUZZ
+    @given(which=st.sampled_from(files), op=st.sampled_from(["count", "flip", "cut"]), data=st.data())
+    def fuzz(outcomes, which, op, data):
+        root = tmp_path_factory.mktemp("bin")
+        for f in files:
+            shutil.copyfile(base / f, root / f)
+        raw = bytearray((base / which).read_bytes())
+        if op == "count":
+            raw[:8] = data.draw(st.sampled_from([0, 1, 29, 31, 2**31, 2**40, 2**64 - 1])).to_bytes(8, "little")
+        elif op == "flip":
+            for _ in range(data.draw(st.integers(1, 4))):
+                raw[data.draw(st.integers(0, len(raw) - 1))] = data.draw(st.integers(0, 255))
+        else:
+            raw = raw[:data.draw(st.integers(0, len(raw) - 1))]
+        (root / which).write_bytes(bytes(raw))
+        try:
+            rec = read_model(root)
+        except PixvizError as e:
+            assert e.path in (root, root / e.path.name) and "\n" not in str(e), str(e)  # the file, or the folder
+            outcomes["error"] += 1
+        else:
+            for point in rec.points3D.values():
+                for el in point.track.elements:
+                    assert el.image_id in rec.images and el.point2D_idx < len(rec.images[el.image_id].points2D)
+            outcomes["loads"] += 1
+
+    _both_outcomes(lambda outcomes: fuzz(outcomes))
+    cut = tmp_path_factory.mktemp("bin_huge")
+    for f in files:
+        shutil.copyfile(base / f, cut / f)
+    raw = bytearray((base / "points3D.bin").read_bytes())
+    raw[:8] = (2**40).to_bytes(8, "little")
+    (cut / "points3D.bin").write_bytes(bytes(raw))
+    with pytest.raises(PixvizError, match="1099511627776 points cannot fit in the file") as e:
+        read_model(cut)
+    assert e.value.path == cut / "points3D.bin"

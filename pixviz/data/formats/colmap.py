@@ -51,6 +51,10 @@ def read_model(model_dir: Path) -> pycolmap.Reconstruction:
         raise PixvizError("no COLMAP model (cameras, images, points3D as .bin or .txt)", path=model_dir)
     if fmt == "txt":
         check_text_model(model_dir)
+    else:
+        from pixviz.data.formats.colmap_bin import check_binary_model
+
+        check_binary_model(model_dir, list(_MODEL_PARAMS.values()))  # (COLMAP's model ids are this order)
     try:
         return pycolmap.Reconstruction(model_dir)
     except Exception as e:  # pycolmap raises ValueError/RuntimeError with C++ check text
