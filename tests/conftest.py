@@ -32,11 +32,15 @@ def tiny_scene(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def tiny_ckpt(tiny_scene: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     """An untrained ``tiny`` network saved for the tiny scene: for the commands' paths, not their accuracy."""
     import numpy as np
+    import torch
 
     from pixviz.core.checkpoint import save_checkpoint
     from pixviz.core.network import build_model
     from pixviz.data.scene import load_scene
 
+    # Seeded: unseeded, its weights followed whatever ran before in the process, and some draws localized no image
+    # of the split or matched nothing with `guided` (tests that need one pose or one match failed now and then).
+    torch.manual_seed(0)
     model = build_model("tiny", np.zeros(3), 1.0)
     fingerprint = load_scene(tiny_scene).fingerprint()
     return save_checkpoint(tmp_path_factory.mktemp("ckpt") / "tiny.pt", model, scene_fingerprint=fingerprint)

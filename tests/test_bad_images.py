@@ -57,3 +57,31 @@ def test_huge_image_is_refused_from_its_header(tmp_path, monkeypatch):
     with pytest.raises(ImageReadError, match="too large"):
         read_rgb(path)
     assert decoded == []  # refused from the header: never decoded (the check after decoding would also say so)
+
+
+def test_depth_and_class_maps_are_checked_on_load(tiny_scene, tmp_path):
+    import pytest
+
+    from pixviz.util.errors import PixvizError
+
+    root = tmp_path / "scene"
+    shutil.copytree(tiny_scene, root, symlinks=True)
+    scene = load_scene(root)
+    a, b, c, d = scene.test_names[:4]
+    H, W = scene.depth(a).shape
+    assert scene.semantics(a).shape == (H, W)
+    depth = lambda n: (scene.depth_dir / n).with_suffix(".npy")  # noqa: E731
+    np.save(depth(a), np.zeros((H // 2, W), np.float32))  # another size
+    np.save(depth(b), np.zeros((H, W), np.int64))  # not a float map
+    np.save(depth(c), np.array([{"x": 1}], dtype=object), allow_pickle=True)  # a pickle
+    depth(d).write_bytes(b"\x93NUMPY garbage")
+    for name, message in ((a, "of shape"), (b, "int64"), (c, "unreadable depth map"), (d, "unreadable depth map")):
+        with pytest.raises(PixvizError, match=message) as e:
+            scene.depth(name)
+        assert e.value.path == depth(name) and "\n" not in str(e.value)
+    sem = (scene.semantics_dir / a).with_suffix(".png")
+    sem.unlink()  # (a link into the shared scene: replaced, not written through)
+    cv2.imwrite(str(sem), np.zeros((H, W + 8), np.uint8))
+    with pytest.raises(PixvizError, match="the class map is uint8 of shape") as e:
+        scene.semantics(a)
+    assert e.value.path == sem

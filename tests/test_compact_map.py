@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import shutil
 
 import numpy as np
@@ -134,9 +135,40 @@ def test_a_prior_of_other_images_is_not_used(tiny_scene, tmp_path, capsys):
 def test_an_unreadable_map_names_its_file(tmp_path):
     bad = tmp_path / "map.npz"
     bad.write_bytes(b"PK\x03\x04 not a zip")
-    with pytest.raises(PixvizError, match="unreadable compact map") as e:
+    with pytest.raises(PixvizError, match="unreadable arrays file") as e:
         compact_map.load(bad)
     assert str(bad) in str(e.value)
+
+
+def test_a_compact_map_is_checked_on_load(tiny_scene, tmp_path):
+    scene = load_scene(tiny_scene)
+    good = compact_map.from_reconstruction(scene.reconstruction, scene.fingerprint())
+    cases = {  # what is broken -> what the error says
+        "rows": (dict(rgb_P3=good.rgb_P3[:-1]), "rgb_P3 is uint8 of shape"),
+        "dtype": (dict(xyz_P3=good.xyz_P3.astype(np.int64)), "xyz_P3 is int64"),
+        "index": (dict(track_point_T=good.track_point_T + good.n_points), "out of range"),
+        "nan": (dict(track_uv_T2=np.full_like(good.track_uv_T2, np.nan)), "non-finite"),
+    }
+    for what, (changes, message) in cases.items():
+        path = compact_map.save(dataclasses.replace(good, **changes), tmp_path / f"{what}.npz")
+        with pytest.raises(PixvizError, match=message) as e:
+            compact_map.load(path)
+        assert e.value.path == path, what
+    np.savez(tmp_path / "other.npz", a=np.zeros(3))
+    with pytest.raises(PixvizError, match="not a compact map"):
+        compact_map.load(tmp_path / "other.npz")
+
+
+def test_an_npz_that_would_decompress_past_the_limit_is_refused_unread(tmp_path, monkeypatch):
+    from pixviz.util import arrays
+
+    bomb = tmp_path / "bomb.npz"
+    np.savez_compressed(bomb, x=np.zeros(4_000_000, np.uint8))  # 4 MB of zeros in a few KB
+    assert bomb.stat().st_size < 50_000
+    monkeypatch.setattr(np, "load", lambda *a, **k: pytest.fail("decompressed"))
+    with pytest.raises(PixvizError, match="would take 4 MB once decompressed") as e:
+        arrays.load_npz(bomb, max_bytes=1_000_000)
+    assert e.value.path == bomb
 
 
 @pytest.mark.slow

@@ -264,3 +264,23 @@ def test_a_localizer_leaves_numpy_one_blas_thread(tiny_scene):
         pytest.skip("one core: BLAS runs one thread anyway")
     assert before and max(before) > 1  # the baseline: numpy would use several
     assert after and all(n == 1 for n in after)
+
+@pytest.mark.parametrize("change,message", [
+    ({"t_err": "far"}, "t_err must be a number >= 0 or null"),
+    ({"t_err": -1.0}, "t_err must be"),
+    ({"n_keypoints": 2.5}, "n_keypoints must be a count"),
+    ({"n_inliers": True}, "n_inliers must be a count"),
+    ({"inlier_ratio": 7}, "inlier_ratio must be a number in"),
+    ({"timings": {"pnp": "slow"}}, "timings must be an object of numbers"),
+    ({"pose": {"qvec": [1, 0, 0], "tvec": [0, 0, 0]}}, "pose must be null or"),
+    ({"name": ""}, "name must be a non-empty string"),
+    ({"status": "ok", "t_err": None}, "an ok result needs its t_err"),
+])
+def test_result_rows_with_wrong_types_name_file_and_line(tmp_path, change, message):
+    """What eval and the viewer read: a row whose fields have the wrong type or range is refused at its line
+    (eval's medians would raise a TypeError, or quietly count a string)."""
+    good = _rows()[0]
+    (tmp_path / "results.jsonl").write_text(json.dumps(good) + "\n" + json.dumps({**good, **change}) + "\n")
+    with pytest.raises(PixvizError, match=message) as e:
+        read_results(tmp_path)
+    assert e.value.line == 2 and "\n" not in str(e.value)

@@ -20,13 +20,13 @@ from scratch.
 from __future__ import annotations
 
 import os
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import pycolmap
 
+from pixviz.util.arrays import check_array, load_npz
 from pixviz.util.atomic_io import atomic_write
 from pixviz.util.errors import PixvizError
 
@@ -88,19 +88,25 @@ def save(cmap: CompactMap, path: Path) -> Path:
 
 
 def load(path: Path) -> CompactMap:
-    """Read a file written by :func:`save`.
+    """Read a file written by :func:`save`, checked: array shapes, types and index ranges.
 
     Raises:
-        PixvizError: missing, unreadable or of another format version.
+        PixvizError: missing, unreadable, of another format version, or inconsistent.
     """
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            if int(z["version"]) != FORMAT_VERSION:
-                raise PixvizError(f"compact map of format {int(z['version'])}, this pixviz reads {FORMAT_VERSION}",
-                                  path=path)
-            return CompactMap(scene_fingerprint=str(z["scene_fingerprint"]), **{k: z[k] for k in _ARRAYS})
-    except (OSError, ValueError, KeyError, zipfile.BadZipFile) as e:
-        raise PixvizError(f"unreadable compact map ({e})", path=path) from None
+    z = load_npz(path)
+    if "version" not in z or "scene_fingerprint" not in z or any(k not in z for k in _ARRAYS):
+        raise PixvizError(f"not a compact map (it needs version, scene_fingerprint, {', '.join(_ARRAYS)})", path=path)
+    if int(z["version"]) != FORMAT_VERSION:
+        raise PixvizError(f"compact map of format {int(z['version'])}, this pixviz reads {FORMAT_VERSION}", path=path)
+    P, T = len(z["xyz_P3"]), len(z["track_point_T"])
+    a = {k: check_array(z[k], path=path, name=k, kinds=kinds, shape=shape) for k, kinds, shape in (
+        ("xyz_P3", "f", (P, 3)), ("rgb_P3", "u", (P, 3)), ("track_point_T", "iu", (T,)),
+        ("track_image_T", "iu", (T,)), ("track_point2D_T", "iu", (T,)), ("track_uv_T2", "f", (T, 2)))}
+    if T and (a["track_point_T"].min() < 0 or a["track_point_T"].max() >= P or a["track_point2D_T"].min() < 0):
+        raise PixvizError("a track names a point or keypoint index out of range", path=path)
+    if not (np.isfinite(a["xyz_P3"]).all() and np.isfinite(a["track_uv_T2"]).all()):
+        raise PixvizError("non-finite point or keypoint positions", path=path)
+    return CompactMap(scene_fingerprint=str(z["scene_fingerprint"]), **a)
 
 
 @dataclass

@@ -20,6 +20,7 @@ import pycolmap
 
 from pixviz.data.formats import cambridge, colmap, nvm, splits
 from pixviz.data.geometry import Pose
+from pixviz.util.arrays import check_array
 from pixviz.util.errors import PixvizError
 
 _logger = logging.getLogger(__name__)
@@ -163,13 +164,23 @@ class Scene:
         path = (self.depth_dir / name).with_suffix(".npy")
         if not path.is_file():
             raise PixvizError("no depth map for this image", path=path)
-        return np.load(path, allow_pickle=False)
+        try:  # mapped first: the header's shape and type are checked before the data is read
+            depth = np.load(path, allow_pickle=False, mmap_mode="r")
+        except (OSError, ValueError, EOFError) as e:
+            raise PixvizError(f"unreadable depth map ({str(e).splitlines()[0][:160]})", path=path) from None
+        return np.array(check_array(depth, path=path, name="the depth map", kinds="f", shape=self._size(name)),
+                        np.float32)
 
     def semantics(self, name: str) -> np.ndarray:
         """GT class map (H, W) uint8; see :attr:`semantic_classes`."""
         from pixviz.data.images import read_gray
 
-        return read_gray((self.semantics_dir / name).with_suffix(".png"))
+        path = (self.semantics_dir / name).with_suffix(".png")
+        return check_array(read_gray(path), path=path, name="the class map", kinds="u", shape=self._size(name))
+
+    def _size(self, name: str) -> tuple[int, int]:
+        cam = self.camera(name)
+        return int(cam.height), int(cam.width)
 
     @cached_property
     def semantic_classes(self) -> dict[int, dict]:

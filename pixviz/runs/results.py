@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any
 
@@ -56,10 +57,47 @@ def read_results(path: Path) -> list[dict[str, Any]]:
             raise PixvizError(f"not JSON ({e.msg})", path=path, line=lineno) from None
         if not isinstance(row, dict) or any(k not in row for k in REQUIRED):
             raise PixvizError(f"a result needs the fields {', '.join(REQUIRED)}", path=path, line=lineno)
+        problem = _row_problem(row)
+        if problem:
+            raise PixvizError(problem, path=path, line=lineno)
         rows.append(upgrade_row(row))
     if not rows:
         raise PixvizError("no results in the file", path=path)
     return rows
+
+
+def _number(v: Any) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _count(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool) and v >= 0
+
+
+# field -> (what it must be, the check); fields a row lacks are not checked (older files, other writers)
+_FIELDS: dict[str, tuple[str, Any]] = {
+    "name": ("a non-empty string", lambda v: isinstance(v, str) and bool(v)),
+    "status": ("a string", lambda v: isinstance(v, str)),
+    "t_err": ("a number >= 0 or null", lambda v: v is None or (_number(v) and v >= 0)),
+    "r_err_deg": ("a number >= 0 or null", lambda v: v is None or (_number(v) and v >= 0)),
+    "n_keypoints": ("a count", _count),
+    "n_inliers": ("a count", _count),
+    "inlier_ratio": ("a number in [0, 1]", lambda v: _number(v) and 0 <= v <= 1),
+    "scene_extent": ("a number > 0 or null", lambda v: v is None or (_number(v) and v > 0)),
+    "timings": ("an object of numbers", lambda v: isinstance(v, dict) and all(map(_number, v.values()))),
+    "pose": ("null or {qvec: 4 numbers, tvec: 3 numbers}", lambda v: v is None or (
+        isinstance(v, dict) and all(isinstance(v.get(k), list) and len(v[k]) == n and all(map(_number, v[k]))
+                                    for k, n in (("qvec", 4), ("tvec", 3))))),
+}
+
+
+def _row_problem(row: dict[str, Any]) -> str | None:
+    for key, (what, ok) in _FIELDS.items():
+        if key in row and not ok(row[key]):
+            return f"{key} must be {what}, not {json.dumps(row[key])[:60]}"
+    if row["status"] == "ok" and row.get("t_err", 0.0) is None:
+        return "an ok result needs its t_err"
+    return None
 
 
 def upgrade_row(row: dict[str, Any]) -> dict[str, Any]:
