@@ -132,13 +132,6 @@ def test_the_xfeat_network_config_round_trips_and_refuses_own_widths():
     assert n_trainable < 2_000_000 and model.head_channels == 64
 
 
-def test_every_strategy_has_a_viewer_hint():
-    from pixviz.core.selection import STRATEGIES
-    from pixviz.viewer.controls import STRATEGY_HINTS
-
-    assert set(STRATEGIES) <= set(STRATEGY_HINTS)
-
-
 def test_automatic_step_counts_follow_the_buffer_within_bounds():
     from pixviz.train.buffer_mapping import HEAD_STEPS, HEAT_STEPS, auto_steps
 

@@ -185,7 +185,7 @@ def test_demo_tiny_no_serve(tiny_scene, tiny_ckpt, tmp_path):
     (no generation, no training) and prints the evaluation and the comparison, writes the results and the
     recording, and leaves the scene as it was."""
     from pixviz.core.checkpoint import load_checkpoint, save_checkpoint
-    from pixviz.core.selection import HEATMAP_STRATEGIES
+    from pixviz.core.strategies import of_family
     from pixviz.rerun_log.readback import read_recording
 
     home = tmp_path / "home"
@@ -221,7 +221,7 @@ def test_demo_tiny_no_serve(tiny_scene, tiny_ckpt, tmp_path):
     assert re.search(rf"^queries\s+{len(names)} \({n_failed} failed\)", out, re.M), out  # the evaluation
     # the comparison table: one row per strategy (sift too: the scene has its mapping database), and each
     # strategy's results folder
-    sets = [*HEATMAP_STRATEGIES, "sift"]
+    sets = [*of_family("heatmap"), "sift"]
     headers = [line for line in out.splitlines() if line.startswith("strategy ")]
     assert len(headers) == 1 and "median t" in headers[0] and "5cm_5deg" in headers[0], out
     for s in sets:

@@ -25,7 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pixviz.core.selection import STRATEGIES
+    from pixviz.core.strategies import STRATEGIES
     from pixviz.runs import comparison
     from pixviz.util.errors import PixvizError
 

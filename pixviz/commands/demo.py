@@ -72,9 +72,11 @@ def _took(clock, scene_clock) -> str:
 
 def _record(scene, loc, ckpt: Path, out: Path, conf) -> Path:
     from pixviz.core.checkpoint import read_checkpoint
+    from pixviz.core.strategies import default_comparison
     from pixviz.rerun_log.recording import record_run
 
-    record_run(out, scene, loc, scene.test_names, conf.select, conf.pnp, compare_with="dense",
+    record_run(out, scene, loc, scene.test_names, conf.select, conf.pnp,
+               compare_with=default_comparison(conf.select.strategy),
                layout="inspect", history=read_checkpoint(ckpt).get("history", []),
                run_info=f"### pixviz demo\nscene **{scene.root}**, checkpoint **{ckpt}**")
     return out

@@ -3,14 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 from pixviz.util.cliargs import add_dataclass_args, dataclass_from_args
 
-SELECT_OPTIONS = ["strategy", "threshold", "nms", "max_kps", "high_threshold", "low_score", "low_band", "dense_count",
-                  "guided_threshold", "guided_max_kps", "guided_radius", "guided_ratio", "guided_candidates",
-                  "guided_descriptors", "guided_extract", "sift_extractor", "guided_extractor", "sift_max_size", "sift_first_octave"]
-PNP_OPTIONS = ["backend", "reproj_threshold", "iterations", "confidence", "refine"]
+# Every selection and PnP field is a flag but the seeds (fixed, so that runs compare).
+_NOT_FLAGS = ("seed",)
 
 
 def add_localization_args(p: argparse.ArgumentParser) -> None:
@@ -18,8 +17,8 @@ def add_localization_args(p: argparse.ArgumentParser) -> None:
     from pixviz.core.pnp import PnPConfig
     from pixviz.core.selection import SelectConfig
 
-    add_dataclass_args(p, SelectConfig, only=SELECT_OPTIONS)
-    add_dataclass_args(p, PnPConfig, only=PNP_OPTIONS)
+    for cls in (SelectConfig, PnPConfig):
+        add_dataclass_args(p, cls, only=[f.name for f in dataclasses.fields(cls) if f.name not in _NOT_FLAGS])
     p.add_argument("--device", default="auto", help="auto, cpu, cuda, cuda:N (default: auto)")
 
 

@@ -18,7 +18,7 @@ HELP = "write a Rerun recording of a localization run"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from pixviz.core.selection import STRATEGIES
+    from pixviz.core.strategies import STRATEGIES
     from pixviz.rerun_log.blueprints import LAYOUTS
     from pixviz.rerun_log.static_scene import DEFAULT_MAX_POINTS
 
@@ -51,6 +51,7 @@ def pick(names: list[str], limit: int) -> list[str]:
 
 def run(args: argparse.Namespace) -> int:
     from pixviz.core.checkpoint import read_checkpoint
+    from pixviz.core.strategies import default_comparison
     from pixviz.data.scene import load_scene
     from pixviz.rerun_log.recording import record_run
     from pixviz.runs.localize_split import open_localizer
@@ -64,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
     conf = localization_config(args)
     compare_with = args.compare_with
     if layout == "compare" and not compare_with:
-        compare_with = "dense" if conf.select.strategy != "dense" else "pixselect"
+        compare_with = default_comparison(conf.select.strategy)
     scene = load_scene(args.scene)
     names = {"test": scene.test_names, "train": scene.train_names, "all": scene.names}[args.split]
     if not names:

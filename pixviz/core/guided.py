@@ -32,11 +32,6 @@ from scipy.spatial import cKDTree
 from pixviz.core.prediction import Prediction
 from pixviz.core.sift import SiftMap, SiftMatcher, one_per_point
 
-# strategy -> (heatmap filter, coordinate prior)
-GUIDED: dict[str, tuple[bool, bool]] = {"guided": (True, True), "guided_noheat": (False, True),
-                                        "guided_noprior": (True, False)}
-
-
 PointDescriptors = Literal["mean", "all"]
 
 

@@ -17,7 +17,8 @@ import pycolmap
 
 from pixviz.core.pnp import MIN_POINTS, PnPConfig, solve
 from pixviz.core.prediction import Prediction
-from pixviz.core.selection import BACKBONE_STRATEGIES, GUIDED_STRATEGIES, HEATMAP_STRATEGIES, SelectConfig, select
+from pixviz.core.selection import SelectConfig, select
+from pixviz.core.strategies import TABLE, available
 from pixviz.data.geometry import Pose, pose_error, unproject
 from pixviz.data.images import ImageReadError
 from pixviz.data.sfm import DATABASE_NAME
@@ -60,7 +61,7 @@ class QueryResult:
     pnp: PnPConfig
     diagnostics: dict[str, Any] = field(default_factory=dict)
     # guided: every SIFT keypoint of the query (``uv_F2``) and which the heatmap kept (``kept_F``), for the viewer
-    # (not written to results.jsonl; the counts are in ``diagnostics["guided"]``).
+    # (not written to results.jsonl; the counts are in ``diagnostics["matching"]``).
     features: dict[str, np.ndarray] | None = None
 
     @property
@@ -163,7 +164,7 @@ def localize_prediction(pred: Prediction, camera: pycolmap.Camera, sel: SelectCo
     gt = gt or QueryGT()
     t0 = time.perf_counter()
     heat = pred.heatmap_hw
-    if sel.strategy in BACKBONE_STRATEGIES:
+    if sel.strategy in TABLE and TABLE[sel.strategy].needs_backbone:
         if pred.reliability_hw is None:
             return failed_result(name, sel, pnp, f"{sel.strategy} needs a network on the xfeat backbone",
                                  gt_pose=gt.pose)
@@ -201,7 +202,7 @@ PRIOR_IMAGES = 8  # train images the automatic guided radius is measured on (one
 def _feature_key(name: str, sel: SelectConfig) -> tuple:
     """What a query's SIFT features depend on: the image, the extraction settings, the extractor (``sift``'s own,
     or the guided strategies'), and the heatmap threshold when only the kept keypoints are extracted (else None)."""
-    if sel.strategy == "sift":
+    if TABLE[sel.strategy].family == "classical":
         return name, sel.sift_max_size, sel.sift_first_octave, sel.sift_extractor, None
     return (name, sel.sift_max_size, sel.sift_first_octave, sel.guided_extractor,
             float(sel.guided_threshold) if sel.extracts_kept_only else None)
@@ -244,14 +245,9 @@ class Localizer:
 
     def strategies(self) -> list[str]:
         """The strategies this localizer can run: the heatmap ones need a network, ``sift`` a mapping database."""
-        out = list(HEATMAP_STRATEGIES) if self.has_network else []
-        if getattr(self.model, "backbone", None) is not None:  # (oracle localizers have predictions, no model)
-            out.extend(BACKBONE_STRATEGIES)
-        if (self.scene.root / DATABASE_NAME).is_file():
-            out.append("sift")
-            if self.has_network:
-                out.extend(GUIDED_STRATEGIES)
-        return out
+        return available(network=self.has_network,
+                         backbone=getattr(self.model, "backbone", None) is not None,  # (oracles have no model)
+                         database=(self.scene.root / DATABASE_NAME).is_file())
 
     def prediction(self, name: str) -> Prediction:
         """The network outputs for ``name`` (computed once, kept for the last ``cache_size`` images)."""
@@ -299,9 +295,10 @@ class Localizer:
     def localize(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
         """Localize one image; any error inside becomes a failed result (a query never takes the run down)."""
         try:
-            if sel.strategy == "sift":
+            family = TABLE[sel.strategy].family
+            if family == "classical":
                 return self._localize_sift(name, sel, pnp)
-            if sel.strategy in GUIDED_STRATEGIES:
+            if family == "matched":
                 return self._localize_guided(name, sel, pnp)
             pred = self.prediction(name)
             return localize_prediction(pred, self.scene.camera(name), sel, pnp, name=name, gt=self.ground_truth(name))
@@ -393,25 +390,23 @@ class Localizer:
 
     def guided_matches(self, name: str, sel: SelectConfig):
         """:func:`pixviz.core.guided.match_guided` on the query (its network outputs and SIFT features cached)."""
-        from pixviz.core.guided import GUIDED, match_guided
+        from pixviz.core.guided import match_guided
 
-        heatmap, prior = GUIDED[sel.strategy]
+        heatmap, prior = TABLE[sel.strategy].heat_filter, TABLE[sel.strategy].prior
         uv, desc, _ms = self.sift_features(name, sel)
         return match_guided(self.prediction(name), uv, desc, self.candidates(sel.guided_descriptors), self.sift,
                             sel, radius=self.guided_radius(sel) if prior else 0.0, heatmap=heatmap, prior=prior)
 
     def _localize_guided(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
-        from pixviz.core.guided import GUIDED
-
         m = self.guided_matches(name, sel)
         uv_F2, _desc, extract_ms = self.sift_features(name, sel)
         kept_F = np.zeros(len(uv_F2), bool)
         kept_F[m.kept_K] = True
         r = self._from_matches(name, sel, pnp, m.uv_N2, m.xyz_N3, m.scores_N, m.feature_idx_N,
                                {"extract": extract_ms, **m.timings}, network_ms=self.prediction(name).network_ms)
-        r.diagnostics["guided"] = {"sift_keypoints": len(uv_F2), "kept": len(m.kept_K),
+        r.diagnostics["matching"] = {"sift_keypoints": len(uv_F2), "kept": len(m.kept_K),
                                    "with_candidates": m.n_with_candidates, "matches": len(m.uv_N2),
-                                   "radius": self.guided_radius(sel) if GUIDED[sel.strategy][1] else None}
+                                   "radius": self.guided_radius(sel) if TABLE[sel.strategy].prior else None}
         r.features = {"uv_F2": uv_F2, "kept_F": kept_F}
         return r
 

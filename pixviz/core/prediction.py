@@ -61,4 +61,4 @@ class Prediction:
 
     def __repr__(self) -> str:
         h, w = self.heatmap_hw.shape
-        return f"Prediction({h}x{w}, coords {'dense' if self.coords_dense else 'lazy'}, {self.network_ms:.1f} ms)"
+        return f"Prediction({h}x{w}, coords {'every cell' if self.coords_dense else 'lazy'}, {self.network_ms:.1f} ms)"

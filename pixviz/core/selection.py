@@ -22,19 +22,15 @@ from typing import Any, Literal
 import numpy as np
 from scipy.ndimage import maximum_filter
 
-Strategy = Literal["pixselect", "high", "low", "dense", "random", "sift", "guided", "guided_noheat", "guided_noprior",
-                   "xfeat_rel"]
-HEATMAP_STRATEGIES: tuple[str, ...] = ("pixselect", "high", "low", "dense", "random")
-GUIDED_STRATEGIES: tuple[str, ...] = ("guided", "guided_noheat", "guided_noprior")
-BACKBONE_STRATEGIES: tuple[str, ...] = ("xfeat_rel",)  # read the backbone's own maps (Prediction.reliability_hw)
-STRATEGIES: tuple[str, ...] = (*HEATMAP_STRATEGIES, "sift", *GUIDED_STRATEGIES, *BACKBONE_STRATEGIES)
+from pixviz.core.guided import AUTO_FACTOR
+from pixviz.core.strategies import DENSE, HIGH, LOW, PIXSELECT, RANDOM, STRATEGIES, TABLE, XFEAT_REL, Strategy
 
 
 @dataclass(frozen=True)
 class SelectConfig:
     """Selection settings."""
 
-    strategy: Strategy = field(default="pixselect", metadata={"flag": "select"})
+    strategy: Strategy = field(default=PIXSELECT, metadata={"flag": "select"})
     threshold: float = 0.5
     # In output cells. 1 (a 3x3 window) suits the stride-8 `cpu` network, whose 240 x 320 input gives only 30 x 40
     # cells: radius 2 there left <= ~50 maxima and 9-19 keypoints per image (README, "Localization").
@@ -46,14 +42,14 @@ class SelectConfig:
     dense_count: int = 4800
     seed: int = 0
     # guided: SIFT keypoints with heatmap >= guided_threshold, at most guided_max_kps, each matched to the map's
-    # points within guided_radius (scene units; 0: automatic, 4x the prior's median error on the map's train
+    # points within guided_radius (scene units; 0: automatic, AUTO_FACTOR x the prior's median error on the map's train
     # observations) of its predicted coordinate, ratio test guided_ratio, against one mean descriptor per point
     # (guided_descriptors "mean") or every observation's ("all"). Measured on the default scene (docs/guided.md):
     # the predicted coordinate at SIFT keypoints is a median 0.63 m off; radius 0.5 / 1 / 1.5 / 2 m gave
     # 4.9 / 2.9 / 2.2 / 2.4 cm (sift 2.0 cm) with matching 26 / 61 / 102 / 153 ms.
     guided_threshold: float = 0.5
     guided_max_kps: int = 1000
-    guided_radius: float = field(default=0.0, metadata={"help": "scene units; 0: automatic (4x the prior's median "
+    guided_radius: float = field(default=0.0, metadata={"help": f"scene units; 0: automatic ({AUTO_FACTOR:g}x the prior's median "
                                                                 "error on the map's train images)"})
     guided_ratio: float = 0.8
     guided_candidates: int = field(default=0, metadata={
@@ -81,7 +77,8 @@ class SelectConfig:
     def extracts_kept_only(self) -> bool:
         """Whether the query's SIFT runs only where the heatmap keeps (a guided strategy with the heatmap filter and
         ``guided_extract`` "kept")."""
-        return self.strategy in ("guided", "guided_noprior") and self.guided_extract == "kept"
+        info = TABLE.get(self.strategy)
+        return info is not None and info.family == "matched" and info.heat_filter and self.guided_extract == "kept"
 
 
 def _finite(x: float) -> bool:
@@ -167,21 +164,21 @@ def select(heatmap_hw: np.ndarray, conf: SelectConfig) -> np.ndarray:
     h, w = heat.shape
     scores = np.nan_to_num(heat.ravel(), nan=-1.0)
     rng = np.random.default_rng(conf.seed)
-    if conf.strategy in ("pixselect", "high", "low"):
+    if conf.strategy in (PIXSELECT, HIGH, LOW):
         maxima = nms_maxima(heat, conf.nms).ravel()
-    if conf.strategy == "pixselect":
+    if conf.strategy == PIXSELECT:
         return _top(np.flatnonzero(maxima & (scores >= conf.threshold)), scores, conf.max_kps)
-    if conf.strategy == "xfeat_rel":  # the map given is the backbone's reliability (the localizer passes it)
+    if conf.strategy == XFEAT_REL:  # the map given is the backbone's reliability (the localizer passes it)
         return _top(np.flatnonzero(nms_maxima(heat, conf.nms).ravel()), scores, conf.max_kps)
-    if conf.strategy == "high":
+    if conf.strategy == HIGH:
         return _top(np.flatnonzero(maxima & (scores > conf.high_threshold)), scores, conf.max_kps)
-    if conf.strategy == "low":
+    if conf.strategy == LOW:
         band = np.flatnonzero(~maxima & (np.abs(scores - conf.low_score) <= conf.low_band))
         if len(band) > conf.max_kps:
             band = np.sort(rng.choice(band, conf.max_kps, replace=False))
         return band
-    if conf.strategy == "dense":
+    if conf.strategy == DENSE:
         return dense_grid(h, w, conf.dense_count)
-    if conf.strategy == "random":
+    if conf.strategy == RANDOM:
         return np.sort(rng.choice(h * w, min(conf.max_kps, h * w), replace=False))
     raise ValueError(f"unknown selection strategy {conf.strategy!r}")

@@ -11,6 +11,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pixviz.core import strategies
 from pixviz.rerun_log.common import (
     GREEN,
     QUERY_TIMELINE,
@@ -34,23 +35,8 @@ TIMING_SERIES = ("network", "select", "pnp", "total")
 
 
 def slot_label(result) -> str:
-    """A short description of the settings a result was made with, e.g. ``pixselect T=0.5 K=400 / opencv``."""
-    s, p = result.select, result.pnp
-    if s.strategy == "dense":
-        sel = f"dense {s.dense_count}"
-    elif s.strategy == "high":
-        sel = f"high >{s.high_threshold} K={s.max_kps}"
-    elif s.strategy == "low":
-        sel = f"low ~{s.low_score} K={s.max_kps}"
-    elif s.strategy == "random":
-        sel = f"random K={s.max_kps}"
-    elif s.strategy == "sift":
-        sel = "SIFT matched to the map"
-    elif s.strategy.startswith("guided"):
-        sel = f"{s.strategy} T={s.guided_threshold} K={s.guided_max_kps} r={s.guided_radius or 'auto'} ratio={s.guided_ratio}"
-    else:
-        sel = f"pixselect T={s.threshold} nms={s.nms} K={s.max_kps}"
-    return f"{sel} / {p.backend}"
+    """A short description of the settings a result was made with, e.g. ``pixselect T=0.5 nms=1 K=400 / opencv``."""
+    return f"{strategies.label(result.select)} / {result.pnp.backend}"
 
 
 @dataclass

@@ -25,6 +25,7 @@ import numpy as np
 import pycolmap
 
 from pixviz.core.pnp import BACKENDS, PnPConfig, solve
+from pixviz.core.strategies import DENSE, GUIDED, SIFT
 from pixviz.data.geometry import Pose, unproject
 from pixviz.util import progress
 
@@ -118,7 +119,7 @@ def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -
         cam, gt = scene.camera(name), loc.ground_truth(name)
         other = dataclasses.replace(sel, threshold=sel.threshold * 0.8)
         reselect.append(_timeit(functools.partial(localize_prediction, pred, cam, other, pnp, gt=None), 3, warmup=0))
-        d = localize_prediction(pred, cam, dataclasses.replace(sel, strategy="dense"), pnp, gt=gt)
+        d = localize_prediction(pred, cam, dataclasses.replace(sel, strategy=DENSE), pnp, gt=gt)
         dense_pnp.append(d.timings["pnp"])
         # What a user's query costs: decode the image, the network, selection (and the head on the selected cells
         # where the network has one), PnP. `localize_ms_per_query` adds the evaluation (GT depth, semantics).
@@ -140,8 +141,8 @@ def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -
 
 
 # The matching strategies side by side: COLMAP's extraction as the map (the anchor), OpenCV's, and guided.
-MATCHING = {"sift": {"strategy": "sift"}, "sift_opencv": {"strategy": "sift", "sift_extractor": "opencv"},
-            "guided": {"strategy": "guided"}}
+MATCHING = {SIFT: {"strategy": SIFT}, "sift_opencv": {"strategy": SIFT, "sift_extractor": "opencv"},
+            GUIDED: {"strategy": GUIDED}}
 
 
 def bench_matching(loc, names: list[str]) -> dict[str, Any] | None:
@@ -150,7 +151,7 @@ def bench_matching(loc, names: list[str]) -> dict[str, Any] | None:
     from pixviz.core.selection import SelectConfig
 
     sets = {k: SelectConfig(**v) for k, v in MATCHING.items() if v["strategy"] in loc.strategies()}
-    if "sift" not in sets:
+    if SIFT not in sets:
         return None
     pnp = PnPConfig()
     for sel in sets.values():  # warm-up: the map's descriptors, FLANN, the candidate index, the automatic radius
@@ -229,7 +230,7 @@ def _matching_lines(m: dict[str, Any] | None) -> list[str]:
     if not m:
         return ["  matching strategies: skipped (the scene has no mapping database)"]
     lines = ["matching strategies (interleaved per query, each from nothing cached): median t, matches, ms"]
-    base = m["sift"]["median_ms"]["total"]
+    base = m[SIFT]["median_ms"]["total"]
     for label, row in m.items():
         ms = row["median_ms"]
         stages = ", ".join(f"{k} {ms[k]:.0f}" for k in ("network", "extract", "candidates", "match", "pnp") if k in ms)

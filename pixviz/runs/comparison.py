@@ -12,17 +12,17 @@ from typing import Any
 
 import numpy as np
 
-from pixviz.core.selection import HEATMAP_STRATEGIES
+from pixviz.core.strategies import DENSE, HIGH, LOW, PIXSELECT, SIFT, TABLE, of_family
 from pixviz.data.scene import load_scene
 from pixviz.runs.localize_split import LocalizeConfig, localize_all, open_localizer, result_rows
 from pixviz.runs.metrics import summarize
 from pixviz.runs.results import write_results
 
-DEFAULT_SETS = ",".join(HEATMAP_STRATEGIES) + "[,sift,guided when the scene has a mapping database]"
-# Asked for by name only (--sets): the guided strategy's ablations.
-ABLATIONS = ("guided_noheat", "guided_noprior")
+DEFAULT_SETS = ",".join(of_family("heatmap")) + "[," + ",".join(
+    n for n in of_family("classical", "matched") if not TABLE[n].ablation) + " when the scene has a mapping database][," + ",".join(
+    of_family("backbone")) + " on a pretrained backbone]"
 # The paper's orderings, as (a, b): "a localizes at least as accurately as b" (SPEC.md, the method).
-CLAIMS: tuple[tuple[str, str], ...] = (("high", "low"), ("pixselect", "dense"))
+CLAIMS: tuple[tuple[str, str], ...] = ((HIGH, LOW), (PIXSELECT, DENSE))
 
 
 def paired_claim(t_a: np.ndarray, t_b: np.ndarray, *, resamples: int = 2000, seed: int = 0) -> dict[str, Any]:
@@ -64,7 +64,7 @@ def run_compare(loc, conf: LocalizeConfig, ckpt: Path, *, sets: list[str] | None
                 out: Path | None = None) -> dict[str, Any]:
     """:func:`main` on an open :class:`~pixviz.core.localizer.Localizer` (its cached network outputs are reused)."""
     scene = loc.scene
-    sets = sets or [s for s in loc.strategies() if s not in ABLATIONS]
+    sets = sets or [s for s in loc.strategies() if not TABLE[s].ablation]  # ablations: by name only
     table: dict[str, Any] = {}
     t_err: dict[str, np.ndarray] = {}
     for name in sets:
@@ -77,7 +77,7 @@ def run_compare(loc, conf: LocalizeConfig, ckpt: Path, *, sets: list[str] | None
         t_err[name] = np.array([r["t_err"] if r["status"] == "ok" else np.inf for r in rows], float)
         table[name]["median_pnp_ms"] = float(np.median([r.timings["pnp"] for r in results]))
     memory = {"checkpoint_mb": Path(ckpt).stat().st_size / 1e6}
-    if "sift" in sets:
+    if SIFT in sets:
         memory["sift_descriptors_mb"] = loc.sift.map.nbytes_uint8 / 1e6
         memory["n_descriptors"] = int(len(loc.sift.map.point_ids_M))
     claims = [{"a": a, "b": b, **paired_claim(t_err[a], t_err[b])} for a, b in CLAIMS if a in t_err and b in t_err]

@@ -24,6 +24,7 @@ import torch
 
 from pixviz.core.checkpoint import check_scene, model_from_checkpoint, read_checkpoint, save_checkpoint
 from pixviz.core.network import CONFIGS, NetConfig, PixSelectNet
+from pixviz.core.strategies import DENSE, PIXSELECT
 from pixviz.data.scene import load_scene
 from pixviz.train.dataset import TrainingSet
 from pixviz.train.head_fit import fit_head
@@ -101,7 +102,7 @@ def probe(model: PixSelectNet, scene, names: list[str]) -> dict[str, float]:
     try:
         out = {"test_coord_err": scene_coord_error(model, scene, names)}
         loc = Localizer(scene, model)
-        for strategy in ("pixselect", "dense"):
+        for strategy in (PIXSELECT, DENSE):
             t = [loc.localize(n, SelectConfig(strategy=strategy), PnPConfig()).t_err for n in names]
             out[f"test_t_err_{strategy}"] = float(np.median(t))
     finally:

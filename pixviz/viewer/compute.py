@@ -14,6 +14,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from pixviz.core import strategies
 from pixviz.core.localizer import Localizer, QueryResult, failed_result
 from pixviz.core.pnp import PnPConfig, pnp_problem
 from pixviz.core.selection import SelectConfig, select_problem
@@ -31,14 +32,8 @@ class Settings:
 
     @property
     def label(self) -> str:
-        s, p = self.select, self.pnp
-        if s.strategy == "pixselect":
-            what = f"pixselect T={s.threshold:g} R={s.nms} K={s.max_kps}"
-        elif s.strategy in ("high", "low", "random"):
-            what = f"{s.strategy} K={s.max_kps}"
-        else:
-            what = s.strategy
-        return f"{what} | {p.backend} {p.reproj_threshold:g}px {p.iterations}it"
+        p = self.pnp
+        return f"{strategies.label(self.select)} | {p.backend} {p.reproj_threshold:g}px {p.iterations}it"
 
 
 def validate(settings: Settings) -> str | None:
@@ -92,7 +87,7 @@ class Engine:
             if hit is not None:
                 return hit
             reason = validate(settings)
-            if reason is None and settings.select.strategy != "sift" and not self.has_network:
+            if reason is None and strategies.TABLE[settings.select.strategy].needs_network and not self.has_network:
                 reason = f"strategy {settings.select.strategy!r} needs a checkpoint (only sift runs without one)"
             if reason is not None:
                 res = failed_under(self.loc, name, settings, f"invalid setting: {reason}")

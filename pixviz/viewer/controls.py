@@ -8,21 +8,15 @@ from collections.abc import Callable
 
 import viser
 
+from pixviz.core.guided import AUTO_FACTOR
 from pixviz.core.pnp import BACKENDS, PnPConfig
+from pixviz.core.strategies import TABLE, default_comparison
 from pixviz.viewer.compute import Settings
 
-STRATEGY_HINTS = {
-    "pixselect": "NMS maxima with score >= threshold, at most K (the method)",
-    "high": "top K NMS maxima with score > 0.7 (paper's set 1)",
-    "low": "K NMS-suppressed cells with scores around 0.4 (paper's set 2)",
-    "dense": "a uniform grid of 4800 cells (what DSAC*/ACE use)",
-    "random": "K random cells (a control)",
-    "sift": "SIFT matched to the map's descriptors (no network)",
-    "guided": "SIFT keypoints the heatmap keeps, matched to map points near their predicted coordinates",
-    "guided_noheat": "guided without the heatmap filter (every SIFT keypoint)",
-    "guided_noprior": "guided without the coordinate prior (kept keypoints matched to the whole map)",
-    "xfeat_rel": "NMS maxima of XFeat's own reliability map, top K (no threshold): the heatmap head's control",
-}
+# The selection settings that have a control and that a strategy may or may not read (TABLE[...].reads).
+_SELECTION_FIELDS = ("threshold", "nms", "max_kps", "guided_threshold", "guided_max_kps", "guided_radius",
+                     "guided_ratio", "guided_candidates", "guided_extract")
+
 
 
 class SettingsControls:
@@ -43,7 +37,7 @@ class SettingsControls:
         self._base = initial
         strategy = s.strategy if s.strategy in strategies else strategies[0]
         self.strategy = gui.add_dropdown("strategy", strategies, initial_value=strategy,
-                                         hint="; ".join(f"{k}: {STRATEGY_HINTS[k]}" for k in strategies))
+                                         hint="; ".join(f"{k}: {TABLE[k].hint}" for k in strategies))
         self.threshold = gui.add_slider("threshold", 0.0, 1.0, 0.01, float(s.threshold),
                                         hint="pixselect: minimum heatmap score of a keypoint")
         self.nms = gui.add_slider("NMS radius", 0, 10, 1, int(s.nms), hint="non-maximum suppression radius (cells)")
@@ -63,7 +57,7 @@ class SettingsControls:
                                             float(s.guided_radius),
                                             hint="guided: map points within this distance (scene units) of the "
                                                  "predicted coordinate are a keypoint's candidates; 0: automatic "
-                                                 "(4x the prior's median error on the map's train images)")
+                                                 f"({AUTO_FACTOR:g}x the prior's median error on the map's train images)")
         self.guided_ratio = gui.add_slider("guided: ratio", 0.5, 1.0, 0.01, float(s.guided_ratio),
                                            hint="guided: ratio test between the two nearest candidate points")
         self.guided_candidates = gui.add_slider("guided: candidates", 0, 512, 1,
@@ -86,15 +80,19 @@ class SettingsControls:
         for h in self.handles:
             h.on_update(callback)
 
+    def _by_field(self) -> dict[str, viser.GuiInputHandle]:
+        """Setting field name -> the handle that sets it."""
+        return {"strategy": self.strategy, "threshold": self.threshold, "nms": self.nms, "max_kps": self.max_kps,
+                "pnp": self.pnp, "reproj_threshold": self.reproj, "iterations": self.iterations,
+                "guided_threshold": self.guided_threshold, "guided_max_kps": self.guided_max_kps,
+                "guided_radius": self.guided_radius, "guided_ratio": self.guided_ratio,
+                "guided_candidates": self.guided_candidates, "guided_extract": self.guided_extract}
+
     def _enable(self) -> None:
-        st = self.strategy.value
-        self.threshold.disabled = st != "pixselect"
-        self.nms.disabled = st not in ("pixselect", "high", "low", "xfeat_rel")
-        self.max_kps.disabled = st in ("dense", "sift") or st.startswith("guided")
-        self.guided_threshold.disabled = self.guided_max_kps.disabled = st not in ("guided", "guided_noprior")
-        self.guided_extract.disabled = st not in ("guided", "guided_noprior")
-        self.guided_radius.disabled = st not in ("guided", "guided_noheat")
-        self.guided_ratio.disabled = self.guided_candidates.disabled = st not in ("guided", "guided_noheat")
+        reads = TABLE[self.strategy.value].reads
+        for field_name, handle in self._by_field().items():
+            if field_name in _SELECTION_FIELDS:
+                handle.disabled = field_name not in reads
 
     def read(self) -> Settings:
         """The settings as the handles hold them now (unvalidated: bad values give a failed result)."""
@@ -114,12 +112,7 @@ class SettingsControls:
     def set(self, **values) -> None:
         """Set handles by field name (``select``/``strategy``, ``threshold``, ``nms``, ``max_kps``, ``pnp``,
         ``reproj_threshold``, ``iterations``, ``guided_*``); each runs the callbacks like a change in the browser."""
-        names = {"select": self.strategy, "strategy": self.strategy, "threshold": self.threshold, "nms": self.nms,
-                 "max_kps": self.max_kps, "pnp": self.pnp, "reproj_threshold": self.reproj,
-                 "iterations": self.iterations, "guided_threshold": self.guided_threshold,
-                 "guided_max_kps": self.guided_max_kps, "guided_radius": self.guided_radius,
-                 "guided_ratio": self.guided_ratio, "guided_candidates": self.guided_candidates,
-                 "guided_extract": self.guided_extract}
+        names = {"select": self.strategy, **self._by_field()}
         for k, v in values.items():
             if k not in names:
                 raise KeyError(f"unknown setting {k!r}")
@@ -136,10 +129,10 @@ def initial_settings(a: Settings | None, b: Settings | None, strategies: list[st
 
 
 def default_settings_b(a: Settings, strategies: list[str]) -> Settings:
-    """The comparison set's start: dense vs the learned selection, or another PnP backend for sift only."""
-    if "dense" in strategies and a.select.strategy != "dense":
-        return Settings(dataclasses.replace(a.select, strategy="dense"), a.pnp)
-    other = "pixselect" if "pixselect" in strategies and a.select.strategy != "pixselect" else a.select.strategy
-    pnp = a.pnp if other != a.select.strategy else PnPConfig(backend="pycolmap", reproj_threshold=a.pnp.reproj_threshold)
-    return Settings(dataclasses.replace(a.select, strategy=other), pnp)
+    """The comparison set's start: :func:`~pixviz.core.strategies.default_comparison`, or another PnP backend when
+    no other strategy is offered (sift only)."""
+    other = default_comparison(a.select.strategy, strategies)
+    if other is not None:
+        return Settings(dataclasses.replace(a.select, strategy=other), a.pnp)
+    return Settings(a.select, PnPConfig(backend="pycolmap", reproj_threshold=a.pnp.reproj_threshold))
 
