@@ -14,7 +14,7 @@ from pixviz.core.network import CONFIGS, PixSelectNet
 from pixviz.core.prediction import Prediction
 from pixviz.core.selection import SelectConfig, select
 from pixviz.data.scene import load_scene
-from pixviz.train.loop import main as train
+from pixviz.train.mapping import main as train
 from pixviz.train.presets import preset
 from pixviz.util.errors import PixvizError
 

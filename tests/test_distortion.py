@@ -25,7 +25,7 @@ from pixviz.synth import generate
 from pixviz.synth.config import preset
 from pixviz.train.coord_eval import cell_ground_truth, coord_errors
 from pixviz.train.dataset import TrainingSet
-from pixviz.train.loop import main as train
+from pixviz.train.mapping import main as train
 from pixviz.train.presets import preset as train_preset
 
 K1 = -0.15

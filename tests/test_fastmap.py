@@ -14,7 +14,7 @@ from pixviz.data.scene import load_scene
 from pixviz.train.buffer_mapping import head_network
 from pixviz.train.dataset import AugmentConfig, TrainingSet
 from pixviz.train.head_fit import HeadFit, clamp_px, fit_head, mapping_loss
-from pixviz.train.loop import main as train
+from pixviz.train.mapping import main as train
 from pixviz.train.pixel_buffer import build_buffer
 from pixviz.train.presets import preset
 

@@ -96,3 +96,57 @@ def test_module_names_do_not_collide():
     assert [n for n, c in names.items() if c > 1] == []
     top = {p.stem for p in PACKAGE.parent.glob("*.py")}  # app.py beside the package
     assert not top & set(names)
+
+
+def import_graph(sources: dict[str, str]) -> dict[str, set[str]]:
+    """Module -> the pixviz modules it imports (lazy ones too; ``from pkg import mod`` as ``pkg.mod`` when it is one)."""
+    graph: dict[str, set[str]] = {}
+    for module, source in sources.items():
+        names = {n.lineno: [a.name for a in n.names] for n in ast.walk(ast.parse(source))
+                 if isinstance(n, ast.ImportFrom)}
+        targets = set()
+        for line, target in pixviz_imports(source, module):
+            found = [f"{target}.{a}" for a in names.get(line, []) if f"{target}.{a}" in sources]
+            while not found and target not in sources and "." in target:  # `from pixviz.core.pnp import solve`
+                target = target.rsplit(".", 1)[0]
+            targets.update(found or ([target] if target in sources else []))
+        graph[module] = targets - {module}
+    return graph
+
+
+def find_cycle(graph: dict[str, set[str]]) -> list[str]:
+    """One import cycle as ``[a, b, ..., a]``, or [] (depth-first search)."""
+    state: dict[str, int] = {}
+    path: list[str] = []
+
+    def visit(m: str) -> list[str]:
+        state[m] = 1
+        path.append(m)
+        for t in sorted(graph.get(m, ())):
+            if state.get(t) == 1:
+                return path[path.index(t):] + [t]
+            if t not in state and (cycle := visit(t)):
+                return cycle
+        state[m] = 2
+        path.pop()
+        return []
+
+    for m in sorted(graph):
+        if m not in state and (cycle := visit(m)):
+            return cycle
+    return []
+
+
+def test_no_import_cycle_between_modules():
+    """Within a layer too (train.loop and train.buffer_mapping called each other's main), lazy imports counted;
+    packages' ``__init__`` modules are left out (they import nothing of their own)."""
+    sources = {m: p.read_text() for m, p in modules().items() if not m.endswith("__init__")}
+    assert find_cycle(import_graph(sources)) == []
+
+
+def test_the_cycle_finder_sees_a_made_cycle():
+    made = {"pixviz.train.a": "from pixviz.train import b\n",
+            "pixviz.train.b": "def f():\n    from pixviz.train.a import main\n",
+            "pixviz.train.c": "from pixviz.train.a import main\n"}
+    assert find_cycle(import_graph(made)) == ["pixviz.train.a", "pixviz.train.b", "pixviz.train.a"]
+    assert find_cycle(import_graph({**made, "pixviz.train.b": "import numpy\n"})) == []

@@ -19,7 +19,7 @@ from pixviz.data.scene import load_scene
 from pixviz.train.coord_eval import coord_errors, scene_coord_error
 from pixviz.train.dataset import TrainingSet, make_sample
 from pixviz.train.distributed import shutdown
-from pixviz.train.loop import main as train
+from pixviz.train.mapping import main as train
 from pixviz.train.precision import use_bf16
 from pixviz.train.presets import preset
 from pixviz.util.errors import PixvizError

@@ -47,7 +47,7 @@ def run(args: argparse.Namespace) -> int:
     base = preset(args.config)
     conf = dataclass_from_args(base, argparse.Namespace(**{k: v for k, v in vars(args).items() if k != "config"}))
     from pixviz.train.distributed import is_main_process, shutdown
-    from pixviz.train.loop import main as train
+    from pixviz.train.mapping import main as train
     from pixviz.train.report import summarize
 
     try:

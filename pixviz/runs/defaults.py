@@ -103,7 +103,7 @@ def ensure_checkpoint(scene_path: Path, preset: Preset = "default", *, retrain: 
 
         if read_checkpoint(cached).get("finished", True):
             return cached
-    from pixviz.train.loop import main as train
+    from pixviz.train.mapping import main as train
     from pixviz.train.presets import preset as train_preset
 
     print(f"demo: training the {TRAIN_CONFIG[preset]} network on {scene_path.name} -> {cached} (once)")

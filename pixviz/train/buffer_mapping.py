@@ -26,6 +26,7 @@ from pixviz.core.checkpoint import check_scene, model_from_checkpoint, read_chec
 from pixviz.core.network import CONFIGS, NetConfig, PixSelectNet
 from pixviz.core.strategies import DENSE, PIXSELECT
 from pixviz.data.scene import load_scene
+from pixviz.train import loop
 from pixviz.train.dataset import TrainingSet
 from pixviz.train.head_fit import fit_head
 from pixviz.train.heat_fit import build_heat_cache, fit_heatmap
@@ -73,8 +74,6 @@ def head_network(base: PixSelectNet, conf: TrainConfig) -> PixSelectNet:
 def _frozen_base(conf: TrainConfig, scene, scene_dir: Path, out: Path, resume: bool,
                  net_conf: NetConfig | None) -> tuple[PixSelectNet, dict, float]:
     """Step 1: the network to freeze, its checkpoint dict, and the minutes spent training it here."""
-    from pixviz.train.loop import main as train_end_to_end
-
     if conf.encoder_from:
         src = Path(conf.encoder_from)
         data = read_checkpoint(src)
@@ -82,7 +81,7 @@ def _frozen_base(conf: TrainConfig, scene, scene_dir: Path, out: Path, resume: b
             _logger.warning("%s was trained on another scene: its heatmap branch is that scene's", src)
         return model_from_checkpoint(data, src), data, 0.0
     t0 = time.perf_counter()
-    train_end_to_end(dataclasses.replace(conf, mapping="end2end"), scene_dir, out, resume=resume, net_conf=net_conf)
+    loop.main(dataclasses.replace(conf, mapping="end2end"), scene_dir, out, resume=resume, net_conf=net_conf)
     data = read_checkpoint(out)
     return model_from_checkpoint(data, out), data, (time.perf_counter() - t0) / 60.0
 

@@ -68,9 +68,7 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
     """
     out = Path(out)
     if conf.mapping == "buffer" or conf.backbone != "own":
-        from pixviz.train.buffer_mapping import main as map_with_buffer
-
-        return map_with_buffer(conf, scene_dir, out, resume=resume, net_conf=net_conf)
+        raise ValueError("buffer mapping is pixviz.train.mapping.main's to run, not the end-to-end loop's")
     device, ctx = _device_and_ranks(conf)
     tuner = ThreadTuner(ctx.local_world) if conf.num_threads <= 0 else None
     torch.set_num_threads(conf.num_threads if tuner is None else tuner.initial())
