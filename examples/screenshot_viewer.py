@@ -29,7 +29,7 @@ def main() -> None:
     from PIL import Image
     from playwright.sync_api import sync_playwright
 
-    from pixviz.commands.view import open_app
+    from pixviz.viewer.launch import open_app
 
     with tempfile.TemporaryDirectory() as tmp:
         app = open_app(args.scene, args.ckpt, port=free_port(), export_dir=Path(tmp))

@@ -30,7 +30,7 @@ def open_viewer(args, tmp):
 
         scene = make_wall_scene(tmp)
         return ViewerApp(scene, OracleLocalizer(scene), port=free_port(), export_dir=f"{tmp}/export")
-    from pixviz.commands.view import open_app
+    from pixviz.viewer.launch import open_app
 
     return open_app(args.scene, args.ckpt, port=free_port(), export_dir=f"{tmp}/export", device=args.device)
 

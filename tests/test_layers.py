@@ -17,7 +17,7 @@ ALLOWED: dict[str, set[str]] = {
     "core": {"util", "data"},
     "rerun_log": {"util", "data", "core"},
     "train": {"util", "data", "core", "rerun_log"},
-    "runs": {"util", "data", "synth", "core", "train"},
+    "runs": {"util", "data", "synth", "core", "rerun_log", "train"},
     "viewer": {"util", "data", "core", "rerun_log", "runs"},
     "commands": {"util", "data", "synth", "core", "rerun_log", "train", "runs", "viewer"},
     "": {"commands", "util"},  # pixviz/cli.py, __main__.py, __init__.py

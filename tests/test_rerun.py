@@ -20,8 +20,9 @@ import pytest
 import rerun as rr  # noqa: E402  (a required dependency: a broken install must fail, not skip)
 import rerun.blueprint as rrb  # noqa: E402
 
-from pixviz.core.localizer import Localizer, Prediction
+from pixviz.core.localizer import Localizer
 from pixviz.core.pnp import PnPConfig
+from pixviz.core.prediction import Prediction
 from pixviz.core.selection import SelectConfig
 from pixviz.data.geometry import unproject
 from pixviz.data.scene import load_scene

@@ -10,8 +10,7 @@ import numpy as np
 import pycolmap
 import pytest
 
-from pixviz.data.geometry import pose_error
-from pixviz.data.reconstruct import umeyama
+from pixviz.data.geometry import pose_error, umeyama
 from pixviz.data.scene import load_scene
 
 from .helpers import TEMPLE, run_cli

@@ -276,7 +276,7 @@ def test_no_checkpoint_and_no_database_is_a_user_error(wall, tmp_path):
 
 
 def test_sift_only_without_checkpoint_on_the_synthetic_scene(tiny_scene, tmp_path):
-    from pixviz.commands.view import open_app
+    from pixviz.viewer.launch import open_app
 
     app = open_app(tiny_scene, None, port=free_port(), export_dir=tmp_path)
     try:

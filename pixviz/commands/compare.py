@@ -6,7 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from pixviz.commands.localize import add_localization_args, localization_config
+from pixviz.commands.options import add_localization_args, localization_config
 
 HELP = "compare selection strategies on one scene"
 

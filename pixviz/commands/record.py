@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from pixviz.commands.localize import add_localization_args, localization_config
+from pixviz.commands.options import add_localization_args, localization_config
 
 HELP = "write a Rerun recording of a localization run"
 

@@ -8,7 +8,6 @@ scene's mapping database from ``pixviz map``). Without SCENE, the embedded defau
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 from pixviz.util.errors import PixvizError
@@ -17,7 +16,7 @@ HELP = "the interactive debugger (Viser)"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from pixviz.commands.localize import add_localization_args
+    from pixviz.commands.options import add_localization_args
 
     p = sub.add_parser("view", help=HELP, description=__doc__)
     p.add_argument("scene", type=Path, nargs="?", help="scene folder (default: the embedded synthetic scene)")
@@ -38,13 +37,15 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from pixviz.commands.localize import localization_config
+    from pixviz.commands.options import localization_config
     from pixviz.viewer.compute import Settings
 
     conf = localization_config(args)
     scene, ckpt = args.scene, args.ckpt
     if scene is None:
         scene, ckpt = default_scene_and_checkpoint()
+    from pixviz.viewer.launch import serve
+
     return serve(scene, ckpt, host=args.host, port=args.port, device=conf.device, rerun=args.rerun,
                  settings=Settings(conf.select, conf.pnp), export_dir=args.export_dir,
                  allowed_origins=tuple(args.allow_origin))
@@ -58,44 +59,3 @@ def default_scene_and_checkpoint() -> tuple[Path, Path]:
         raise PixvizError("give a SCENE (and a CKPT): the embedded default is not available in this build") from None
     scene = defaults.ensure_scene("default")
     return scene, defaults.ensure_checkpoint(scene, "default")
-
-
-def open_app(scene_dir: Path, ckpt: Path | None, *, host: str = "127.0.0.1", port: int = 8080, device: str = "auto",
-             rerun: bool = False, settings=None, export_dir: Path | None = None,
-             allowed_origins: tuple[str, ...] = ()):
-    """Load the scene and checkpoint and start a :class:`~pixviz.viewer.debugger.ViewerApp` (not blocking)."""
-    from pixviz.core.localizer import Localizer
-    from pixviz.data.scene import load_scene
-    from pixviz.runs.localize_split import open_localizer
-    from pixviz.viewer.debugger import ViewerApp
-
-    scene = load_scene(scene_dir)
-    if ckpt is not None:
-        if not Path(ckpt).is_file():
-            raise PixvizError("checkpoint not found", path=ckpt)
-        loc = open_localizer(scene, Path(ckpt), device=device)
-    else:
-        loc = Localizer(scene, model=None)
-    try:
-        return ViewerApp(scene, loc, host=host, port=port, settings=settings, export_dir=export_dir, rerun=rerun,
-                         allowed_origins=allowed_origins)
-    except OSError as e:
-        raise PixvizError(f"cannot serve on {host}:{port} ({e})") from None
-
-
-def serve(scene_dir: Path, ckpt: Path | None, *, host: str = "127.0.0.1", port: int = 8080, device: str = "auto",
-          rerun: bool = False, settings=None, export_dir: Path | None = None, rrd: Path | None = None,
-          allowed_origins: tuple[str, ...] = ()) -> int:
-    """Start the viewer and block until Ctrl-C."""
-    app = open_app(scene_dir, ckpt, host=host, port=port, device=device, rerun=rerun, settings=settings,
-                   export_dir=export_dir, allowed_origins=allowed_origins)
-    return serve_app(app, rrd=rrd)
-
-
-def serve_app(app, *, rrd: Path | None = None) -> int:
-    """Say where an opened viewer is and block until Ctrl-C."""
-    print(f"pixviz view: open {app.url} (Ctrl-C to stop)", file=sys.stderr)
-    if rrd is not None:
-        print(f"pixviz view: the run's Rerun recording: rerun {rrd}", file=sys.stderr)
-    app.serve_forever()
-    return 0

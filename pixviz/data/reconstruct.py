@@ -20,7 +20,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-import numpy as np
 import pycolmap
 
 from pixviz.util import progress
@@ -224,16 +223,3 @@ def main(conf: SfmConfig, scene_dir: Path, *, clock: Stopwatch | None = None) ->
           f"{report.n_points3D} points, mean reprojection error {report.mean_reproj_error:.3f} px -> "
           f"{scene_dir / 'sparse' / '0'} ({', '.join(f'{k} {format_seconds(v)}' for k, v in clock.seconds.items())})")
     return report
-
-
-def umeyama(src_N3: np.ndarray, dst_N3: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """The similarity (scale s, rotation R, translation t) with ``dst ~ s R src + t`` in least squares (Umeyama)."""
-    mu_s, mu_d = src_N3.mean(0), dst_N3.mean(0)
-    a, b = src_N3 - mu_s, dst_N3 - mu_d
-    U, S, Vt = np.linalg.svd(b.T @ a / len(a))
-    D = np.eye(3)
-    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
-        D[2, 2] = -1
-    R = U @ D @ Vt
-    s = float(np.trace(np.diag(S) @ D) / (a * a).sum(1).mean())
-    return s, R, mu_d - s * R @ mu_s

@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 import pycolmap
 
-from pixviz.core.localizer import Localizer, Prediction
+from pixviz.core.localizer import Localizer
+from pixviz.core.prediction import Prediction
 from pixviz.data.geometry import Pose, unproject
 from pixviz.data.scene import Scene, build_reconstruction, load_scene, write_scene_model
 

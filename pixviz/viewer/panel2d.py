@@ -6,7 +6,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from pixviz.core.localizer import Prediction, QueryResult
+from pixviz.core.localizer import QueryResult
+from pixviz.core.prediction import Prediction
 
 DISPLAY_WIDTH = 560
 _INLIER = (0, 190, 255)
