@@ -11,11 +11,12 @@ import pycolmap
 import pytest
 import torch
 
-from pixviz.core.localizer import QueryGT, localize_prediction
+from pixviz.core.localizer import localize_prediction
 from pixviz.core.losses import reprojection_loss
 from pixviz.core.network import CONFIGS
 from pixviz.core.pnp import PnPConfig
 from pixviz.core.prediction import Prediction
+from pixviz.core.result import QueryGT
 from pixviz.core.selection import SelectConfig
 from pixviz.data.geometry import project
 from pixviz.data.scene import load_scene

@@ -7,9 +7,10 @@ import numpy as np
 import pycolmap
 import pytest
 
-from pixviz.core.localizer import QueryGT, localize_prediction
+from pixviz.core.localizer import localize_prediction
 from pixviz.core.pnp import PnPConfig
 from pixviz.core.prediction import Prediction
+from pixviz.core.result import QueryGT
 from pixviz.core.selection import SelectConfig
 from pixviz.data.geometry import Pose, unproject
 from pixviz.runs.metrics import summarize

@@ -72,7 +72,7 @@ def test_shipped_checkpoint_localizes_its_test_views(rendered_views):
     85 m), and dense and PixSelect PnP each recover the GT pose to a few metres (measured: medians 2.3 m and
     2.1 m, worst view 3.5 m)."""
     from pixviz.core.inference import predict
-    from pixviz.core.localizer import QueryGT
+    from pixviz.core.result import QueryGT
     from pixviz.data.geometry import unproject
     from pixviz.synth.world import FACADE, REPETITIVE
 

@@ -7,8 +7,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pixviz.core.inference import resolve_device
-from pixviz.core.localizer import Localizer, QueryResult
+from pixviz.core.localizer import Localizer
 from pixviz.core.pnp import PnPConfig
+from pixviz.core.result import QueryResult
 from pixviz.core.selection import SelectConfig
 from pixviz.data.scene import Scene, load_scene
 from pixviz.runs.results import write_results

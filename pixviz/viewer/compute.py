@@ -15,8 +15,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pixviz.core import strategies
-from pixviz.core.localizer import Localizer, QueryResult, failed_result
+from pixviz.core.localizer import Localizer
 from pixviz.core.pnp import PnPConfig, pnp_problem
+from pixviz.core.result import QueryResult, failed_result
 from pixviz.core.selection import SelectConfig, select_problem
 from pixviz.util.lru import LRUCache
 

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from pixviz.core.localizer import UNRELIABLE_CLASSES, QueryResult
 from pixviz.core.pnp import MIN_POINTS
+from pixviz.core.result import UNRELIABLE_CLASSES, QueryResult
 
 GOOD_T_REL = 0.01   # a query counts as localized within 1 % of the scene extent
 GOOD_R_DEG = 5.0

@@ -10,7 +10,7 @@ import numpy as np
 import plotly.graph_objects as go
 from plotly.subplots import make_subplots
 
-from pixviz.core.localizer import QueryResult
+from pixviz.core.result import QueryResult
 
 SET_COLORS = {"A": "rgb(230,40,40)", "B": "rgb(30,110,255)"}
 STAGES = ("network", "select", "pnp")

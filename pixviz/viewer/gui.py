@@ -15,7 +15,7 @@ import numpy as np
 import plotly.graph_objects as go
 import viser
 
-from pixviz.core.localizer import QueryResult
+from pixviz.core.result import QueryResult
 from pixviz.util.errors import PixvizError
 from pixviz.viewer import colors, figures
 from pixviz.viewer.compute import Settings

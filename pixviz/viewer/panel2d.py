@@ -6,8 +6,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from pixviz.core.localizer import QueryResult
 from pixviz.core.prediction import Prediction
+from pixviz.core.result import QueryResult
 
 DISPLAY_WIDTH = 560
 _INLIER = (0, 190, 255)

@@ -8,7 +8,7 @@ import time
 import numpy as np
 import viser
 
-from pixviz.core.localizer import QueryResult
+from pixviz.core.result import QueryResult
 from pixviz.util.lru import LRUCache
 from pixviz.viewer.compute import Engine, Settings
 from pixviz.viewer.gui import ViewerGui

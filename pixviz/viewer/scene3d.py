@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import viser
 
-from pixviz.core.localizer import QueryResult
+from pixviz.core.result import QueryResult
 from pixviz.data.geometry import Pose, calibration_matrix, frustum_segments, rotmat_to_quat
 from pixviz.viewer import colors
 

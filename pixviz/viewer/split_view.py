@@ -9,7 +9,7 @@ from contextlib import AbstractContextManager
 import numpy as np
 import viser
 
-from pixviz.core.localizer import QueryResult
+from pixviz.core.result import QueryResult
 from pixviz.viewer import figures
 from pixviz.viewer.compute import Engine, Settings, SplitRunner
 from pixviz.viewer.scene3d import Scene3D
