@@ -9,6 +9,7 @@ import pytest
 
 from pixviz.core.guided import (
     AUTO_FACTOR,
+    PRIOR_IMAGES,
     CandidateIndex,
     cell_of,
     heat_at,
@@ -18,7 +19,7 @@ from pixviz.core.guided import (
     mean_descriptors,
     prior_errors,
 )
-from pixviz.core.localizer import PRIOR_IMAGES, Localizer
+from pixviz.core.localizer import Localizer
 from pixviz.core.pnp import PnPConfig
 from pixviz.core.prediction import Prediction
 from pixviz.core.selection import SelectConfig

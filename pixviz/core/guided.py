@@ -21,6 +21,7 @@ every SIFT keypoint (no heatmap filter, no K), ``guided_noprior`` matches the ke
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal
 
@@ -31,6 +32,7 @@ from scipy.spatial import cKDTree
 
 from pixviz.core.prediction import Prediction
 from pixviz.core.sift import SiftMap, SiftMatcher, one_per_point
+from pixviz.util.errors import PixvizError
 
 PointDescriptors = Literal["mean", "all"]
 
@@ -190,6 +192,30 @@ def prior_errors(pred: Prediction, uv_N2: np.ndarray, xyz_N3: np.ndarray) -> np.
 def auto_radius(median_error: float) -> float:
     """The candidates' radius for a prior whose median error on the map's observations is ``median_error``."""
     return AUTO_FACTOR * float(median_error)
+
+
+PRIOR_IMAGES = 8  # train images the automatic radius is measured on (one forward each, once per localizer)
+
+
+def median_prior_error(scene, prediction: Callable[[str], Prediction], images: int = PRIOR_IMAGES) -> float:
+    """The network's median coordinate error at the map's observations in up to ``images`` train images spread over
+    the list (scene units): what the automatic radius scales. ``prediction``: image name -> its network outputs."""
+    names = scene.train_names
+    errs = []
+    for name in names[::max(1, len(names) // images)][:images]:
+        uv, xyz, _ids = scene.observations(name)
+        if len(uv):
+            errs.append(prior_errors(prediction(name), uv, xyz))
+    if not errs:
+        raise PixvizError("the map's train images have no 3D points to measure the guided radius on; "
+                          "set --guided-radius", path=scene.root)
+    return float(np.median(np.concatenate(errs)))
+
+
+def radius(setting: float, median_error: Callable[[], float]) -> float:
+    """The candidates' radius in scene units: ``setting`` when > 0, else :func:`auto_radius` of ``median_error()``
+    (measured only then)."""
+    return float(setting) if setting > 0 else auto_radius(median_error())
 
 
 def keep_reliable(heat_F: np.ndarray, threshold: float, max_kps: int) -> np.ndarray:

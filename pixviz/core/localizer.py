@@ -12,13 +12,16 @@ import time
 import numpy as np
 import pycolmap
 
+from pixviz.core.guided import CandidateIndex, heat_mask, match_guided, median_prior_error, radius
 from pixviz.core.pnp import MIN_POINTS, PnPConfig
 from pixviz.core.prediction import Prediction
 from pixviz.core.result import QueryGT, QueryResult, failed_result, solved_result
 from pixviz.core.selection import SelectConfig, select
+from pixviz.core.sift import SiftMatcher, load_sift_map
 from pixviz.core.strategies import TABLE, available
 from pixviz.data.images import ImageReadError
 from pixviz.data.sfm import DATABASE_NAME
+from pixviz.util.cpu_threads import ForwardThreads, quiet_blas
 from pixviz.util.errors import PixvizError
 from pixviz.util.lru import LRUCache
 
@@ -52,7 +55,6 @@ def localize_prediction(pred: Prediction, camera: pycolmap.Camera, sel: SelectCo
 
 _DEFAULT_SELECT = SelectConfig()
 THREADS_EVERY = 10
-PRIOR_IMAGES = 8  # train images the automatic guided radius is measured on (one forward each, once per localizer)
 
 
 def _feature_key(name: str, sel: SelectConfig) -> tuple:
@@ -85,13 +87,10 @@ class Localizer:
         self._sift = None
         self._sift_cache: LRUCache[tuple, dict] = LRUCache(cache_size)
         self._features: LRUCache[tuple, tuple] = LRUCache(cache_size)
-        # None: a ThreadTuner made on the first CPU forward; False: leave torch's thread count alone
-        self._tuner = None if tune_threads else False
-        self._forwards = 0
+        # None: a ForwardThreads made on the first CPU forward; False: leave torch's thread count alone
+        self._threads: ForwardThreads | None | bool = None if tune_threads else False
         self._candidates: dict[str, object] = {}
         self._prior_error: float | None = None
-        from pixviz.util.cpu_threads import quiet_blas
-
         quiet_blas()  # numpy's spinning BLAS threads slowed the next CPU forward 2-3x (see quiet_blas)
 
     @property
@@ -121,20 +120,10 @@ class Localizer:
             cache.clear()
 
     def _tune_threads(self) -> None:
-        """On the CPU, the torch threads follow the cores other processes leave free, re-chosen every
-        ``THREADS_EVERY`` forwards: the default network took 35 ms on 2 threads and 64 ms on 1 with the machine idle,
-        164 ms on 2 and 62 ms on 1 beside a 1-core busy loop (2 threads wait on the shared core)."""
-        if str(self.device) != "cpu" or self._tuner is False:
-            return
-        if self._tuner is None:
-            from pixviz.util.cpu_threads import ThreadTuner
-
-            self._tuner = ThreadTuner()  # its window starts now
-        if self._forwards % THREADS_EVERY == 1:  # the window since the last choice includes our own forwards
-            import torch
-
-            torch.set_num_threads(self._tuner.choose())
-        self._forwards += 1
+        """On the CPU, the torch threads follow the cores other processes leave free (:class:`ForwardThreads`)."""
+        if str(self.device) == "cpu" and self._threads is not False:
+            self._threads = self._threads or ForwardThreads(THREADS_EVERY)
+            self._threads.before_forward()
 
     def ground_truth(self, name: str) -> QueryGT:
         if name not in self._gt:
@@ -173,8 +162,6 @@ class Localizer:
     def sift(self):
         """The SIFT matcher of the ``sift`` strategy (descriptors loaded from the mapping database once)."""
         if self._sift is None:
-            from pixviz.core.sift import SiftMatcher, load_sift_map
-
             self._sift = SiftMatcher(load_sift_map(self.scene))
         return self._sift
 
@@ -191,8 +178,6 @@ class Localizer:
             t0 = time.perf_counter()
             mask = None
             if pred is not None:
-                from pixviz.core.guided import heat_mask
-
                 mask = heat_mask(pred, threshold, rgb.shape[:2])
             uv, desc = self.sift.features(rgb, max_size=sel.sift_max_size, first_octave=sel.sift_first_octave,
                                           extractor=extractor, mask_HW=mask)
@@ -211,43 +196,21 @@ class Localizer:
     def candidates(self, descriptors: str = "mean"):
         """The map's points in a KD-tree for the ``guided`` strategies (built once per descriptor setting)."""
         if descriptors not in self._candidates:
-            from pixviz.core.guided import CandidateIndex
-
             self._candidates[descriptors] = CandidateIndex(self.sift.map, descriptors)
         return self._candidates[descriptors]
 
     def prior_error(self) -> float:
-        """The network's median coordinate error at the map's observations in up to ``PRIOR_IMAGES`` train images
-        spread over the list (scene units; measured once): what the automatic guided radius scales."""
+        """:func:`pixviz.core.guided.median_prior_error` of this localizer's network (measured once)."""
         if self._prior_error is None:
-            from pixviz.core.guided import prior_errors
-
-            names = self.scene.train_names
-            step = max(1, len(names) // PRIOR_IMAGES)
-            errs = []
-            for name in names[::step][:PRIOR_IMAGES]:
-                uv, xyz, _ids = self.scene.observations(name)
-                if len(uv):
-                    errs.append(prior_errors(self.prediction(name), uv, xyz))
-            if not errs:
-                raise PixvizError("the map's train images have no 3D points to measure the guided radius on; "
-                                  "set --guided-radius", path=self.scene.root)
-            self._prior_error = float(np.median(np.concatenate(errs)))
+            self._prior_error = median_prior_error(self.scene, self.prediction)
         return self._prior_error
 
     def guided_radius(self, sel: SelectConfig) -> float:
-        """The candidates' radius in scene units: ``sel.guided_radius``, or when it is 0 the automatic one
-        (:func:`pixviz.core.guided.auto_radius` of :meth:`prior_error`)."""
-        if sel.guided_radius > 0:
-            return float(sel.guided_radius)
-        from pixviz.core.guided import auto_radius
-
-        return auto_radius(self.prior_error())
+        """The candidates' radius (:func:`pixviz.core.guided.radius`: the setting, or the automatic one)."""
+        return radius(sel.guided_radius, self.prior_error)
 
     def guided_matches(self, name: str, sel: SelectConfig):
         """:func:`pixviz.core.guided.match_guided` on the query (its network outputs and SIFT features cached)."""
-        from pixviz.core.guided import match_guided
-
         heatmap, prior = TABLE[sel.strategy].heat_filter, TABLE[sel.strategy].prior
         uv, desc, _ms = self.sift_features(name, sel)
         return match_guided(self.prediction(name), uv, desc, self.candidates(sel.guided_descriptors), self.sift,

@@ -65,6 +65,24 @@ class ThreadTuner:
         return self.choose()
 
 
+class ForwardThreads:
+    """The torch threads of a process running network forwards on the CPU, re-chosen by a :class:`ThreadTuner`
+    every ``every`` forwards: the default network took 35 ms on 2 threads and 64 ms on 1 with the machine idle,
+    164 ms on 2 and 62 ms on 1 beside a 1-core busy loop (2 threads wait on the shared core)."""
+
+    def __init__(self, every: int) -> None:
+        self.every, self.forwards, self.tuner = every, 0, None
+
+    def before_forward(self) -> None:
+        if self.tuner is None:
+            self.tuner = ThreadTuner()  # its window starts now
+        if self.forwards % self.every == 1:  # the window since the last choice includes our own forwards
+            import torch
+
+            torch.set_num_threads(self.tuner.choose())
+        self.forwards += 1
+
+
 def auto_threads(local_world: int = 1) -> int:
     """A one-off :class:`ThreadTuner` choice (samples the machine for 0.3 s)."""
     return ThreadTuner(local_world).initial()
