@@ -299,7 +299,7 @@ def test_the_automatic_radius_is_a_multiple_of_the_priors_median_error_on_the_tr
     assert loc.guided_radius(SelectConfig()) == pytest.approx(expected)
     assert loc.guided_radius(SelectConfig(guided_radius=0.7)) == 0.7
     r = loc.localize(loc.scene.test_names[0], SelectConfig(strategy="guided"), PnPConfig())
-    assert r.diagnostics["matching"]["radius"] == pytest.approx(expected)
+    assert r.diagnostics["guided"]["radius"] == pytest.approx(expected)
 
 
 def test_a_tiny_scene_query_localizes_with_guided_where_sift_does(oracle_localizer):
@@ -313,7 +313,7 @@ def test_a_tiny_scene_query_localizes_with_guided_where_sift_does(oracle_localiz
         if sift.ok and sift.t_err < 0.01 * extent:
             assert guided.ok and guided.t_err < 0.01 * extent, (name, sift.t_err, guided.status, guided.t_err)
             both += 1
-        g = guided.diagnostics["matching"]
+        g = guided.diagnostics["guided"]
         assert g["matches"] == guided.n_keypoints <= g["with_candidates"] <= g["kept"] <= g["sift_keypoints"]
         assert guided.features["kept_F"].sum() == g["kept"] and len(guided.features["uv_F2"]) == g["sift_keypoints"]
         for stage in ("network", "extract", "filter", "candidates", "match", "pnp", "total"):
@@ -352,12 +352,12 @@ def test_the_viewer_offers_guided_with_live_controls_and_draws_its_keypoints(ora
         r = app.results["A"]
         assert r.select.strategy == "guided" and (r.select.guided_radius, r.select.guided_threshold,
                                                   r.select.guided_ratio) == (0.7, 0.4, 0.85)
-        assert r.diagnostics["matching"]["sift_keypoints"] > r.n_keypoints > 0
+        assert r.diagnostics["guided"]["sift_keypoints"] > r.n_keypoints > 0
         assert not app.gui.controls_a.guided_radius.disabled and app.gui.controls_a.threshold.disabled
-        kept_only = r.diagnostics["matching"]["sift_keypoints"]  # extracted where the heatmap keeps: none grey
+        kept_only = r.diagnostics["guided"]["sift_keypoints"]  # extracted where the heatmap keeps: none grey
         app.set_settings(guided_extract="all")
         r = app.results["A"]
-        assert r.select.guided_extract == "all" and r.diagnostics["matching"]["sift_keypoints"] > kept_only
+        assert r.select.guided_extract == "all" and r.diagnostics["guided"]["sift_keypoints"] > kept_only
         # the panel now carries every SIFT keypoint (grey dropped, white kept) beside the matched ones
         panel = app.panels["A"]
         grey = (np.abs(panel.astype(int) - 150).sum(-1) == 0).sum()

@@ -15,7 +15,7 @@ import pycolmap
 from pixviz.core.guided import CandidateIndex, heat_mask, match_guided, median_prior_error, radius
 from pixviz.core.pnp import MIN_POINTS, PnPConfig
 from pixviz.core.prediction import Prediction
-from pixviz.core.result import QueryGT, QueryResult, failed_result, solved_result
+from pixviz.core.result import GUIDED_COUNTS, QueryGT, QueryResult, failed_result, solved_result
 from pixviz.core.selection import SelectConfig, select
 from pixviz.core.sift import SiftMatcher, load_sift_map
 from pixviz.core.strategies import TABLE, available
@@ -223,7 +223,7 @@ class Localizer:
         kept_F[m.kept_K] = True
         r = self._from_matches(name, sel, pnp, m.uv_N2, m.xyz_N3, m.scores_N, m.feature_idx_N,
                                {"extract": extract_ms, **m.timings}, network_ms=self.prediction(name).network_ms)
-        r.diagnostics["matching"] = {"sift_keypoints": len(uv_F2), "kept": len(m.kept_K),
+        r.diagnostics[GUIDED_COUNTS] = {"sift_keypoints": len(uv_F2), "kept": len(m.kept_K),
                                    "with_candidates": m.n_with_candidates, "matches": len(m.uv_N2),
                                    "radius": self.guided_radius(sel) if TABLE[sel.strategy].prior else None}
         r.features = {"uv_F2": uv_F2, "kept_F": kept_F}

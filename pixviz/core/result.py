@@ -10,9 +10,14 @@ from typing import Any
 import numpy as np
 import pycolmap
 
+from pixviz.core import strategies
 from pixviz.core.pnp import PnPConfig, solve
 from pixviz.core.selection import SelectConfig
 from pixviz.data.geometry import Pose, pose_error, unproject
+
+# The results.jsonl field holding the guided strategies' counts (SIFT keypoints, kept, with candidates, matches,
+# radius): named after the strategy, as it always was.
+GUIDED_COUNTS = strategies.GUIDED
 
 # Classes the paper expects PixSelect to avoid.
 UNRELIABLE_CLASSES = ("sky", "tree", "person", "car")
@@ -48,7 +53,7 @@ class QueryResult:
     pnp: PnPConfig
     diagnostics: dict[str, Any] = field(default_factory=dict)
     # guided: every SIFT keypoint of the query (``uv_F2``) and which the heatmap kept (``kept_F``), for the viewer
-    # (not written to results.jsonl; the counts are in ``diagnostics["matching"]``).
+    # (not written to results.jsonl; the counts are in ``diagnostics[GUIDED_COUNTS]``).
     features: dict[str, np.ndarray] | None = None
 
     @property

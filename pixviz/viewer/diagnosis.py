@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from pixviz.core.pnp import MIN_POINTS
-from pixviz.core.result import UNRELIABLE_CLASSES, QueryResult
+from pixviz.core.result import GUIDED_COUNTS, UNRELIABLE_CLASSES, QueryResult
 
 GOOD_T_REL = 0.01   # a query counts as localized within 1 % of the scene extent
 GOOD_R_DEG = 5.0
@@ -24,7 +24,7 @@ _HINTS = {
 def guided_stage(r: QueryResult) -> str | None:
     """For a ``guided`` result, which half lost the correspondences: the heatmap filter, the coordinate prior or
     the ratio test (None when the counts do not point at one, or for other strategies)."""
-    g = r.diagnostics.get("matching")
+    g = r.diagnostics.get(GUIDED_COUNTS)
     if not g:
         return None
     s = r.select
@@ -107,10 +107,10 @@ def diagnosis_markdown(results: dict[str, QueryResult | None], extent: float) ->
     if any("share_dark" in r.diagnostics for r in rs):
         rows.append(("on near-black", [f"{_fmt(r.diagnostics.get('share_dark'), pct=True)} (image "
                                        f"{_fmt(r.diagnostics.get('share_dark_image'), pct=True)})" for r in rs]))
-    if any("matching" in r.diagnostics for r in rs):
+    if any(GUIDED_COUNTS in r.diagnostics for r in rs):
         rows.append(("SIFT kps / kept / with candidates / matched", [
-            " / ".join(str(r.diagnostics["matching"][k]) for k in ("sift_keypoints", "kept", "with_candidates", "matches"))
-            if "matching" in r.diagnostics else "-" for r in rs]))
+            " / ".join(str(r.diagnostics[GUIDED_COUNTS][k]) for k in ("sift_keypoints", "kept", "with_candidates", "matches"))
+            if GUIDED_COUNTS in r.diagnostics else "-" for r in rs]))
     rows.append(("ms select / PnP", [f"{r.timings.get('select', 0):.1f} / {r.timings.get('pnp', 0):.1f}" for r in rs]))
     head = "| | " + " | ".join(labels) + " |\n|---|" + "---|" * len(labels) + "\n"
     body = "".join(f"| {k} | " + " | ".join(v) + " |\n" for k, v in rows)
