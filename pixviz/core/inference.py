@@ -18,8 +18,9 @@ import cv2
 import numpy as np
 import torch
 
-from pixviz.core.network import NetConfig, PixSelectNet
+from pixviz.core.network import NetConfig, PixSelectNet, unfold_patches
 from pixviz.core.prediction import Prediction
+from pixviz.util.errors import PixvizError
 
 _logger = logging.getLogger(__name__)
 
@@ -94,8 +95,6 @@ def resolve_device(device: str | torch.device = "auto") -> torch.device:
     if device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     if device.startswith("cuda") and not torch.cuda.is_available():
-        from pixviz.util.errors import PixvizError
-
         raise PixvizError("--device cuda was asked for but no CUDA device is available")
     return torch.device(device)
 
@@ -141,8 +140,6 @@ def predict(model: PixSelectNet, rgb_HW3_uint8: np.ndarray, *, device: str | tor
 
 def _head_at_cells(model: PixSelectNet, hidden_1Chw: torch.Tensor):
     """A function of flat cell indices running the coordinate head on those cells only (cell i*w + j)."""
-    from pixviz.core.network import unfold_patches
-
     patches_DN = unfold_patches(hidden_1Chw, model.conf.head_patch, model.conf.head_dilation)[0].flatten(1)
 
     def coords_at(cells_N: np.ndarray) -> np.ndarray:

@@ -13,6 +13,7 @@ from typing import Literal
 
 import cv2
 import numpy as np
+import poselib
 import pycolmap
 
 from pixviz.data.geometry import Pose, calibration_matrix, opencv_dist_coeffs
@@ -112,8 +113,6 @@ def _pycolmap(uv, xyz, camera, conf):
 
 
 def _poselib(uv, xyz, camera, conf):
-    import poselib
-
     cam = {"model": camera.model.name, "width": camera.width, "height": camera.height,
            "params": list(np.asarray(camera.params))}
     ransac = {"max_reproj_error": conf.reproj_threshold, "max_iterations": conf.iterations,

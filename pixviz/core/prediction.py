@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -37,8 +38,6 @@ class Prediction:
     @property
     def coords_hw3(self) -> np.ndarray:
         if self._coords_hw3 is None:
-            import time
-
             h, w = self.heatmap_hw.shape
             t0 = time.perf_counter()
             self._coords_hw3 = np.asarray(self.coords_fn(np.arange(h * w)), dtype=np.float32).reshape(h, w, 3)

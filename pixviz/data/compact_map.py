@@ -23,9 +23,11 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pycolmap
 
+from pixviz.data.scene import load_scene
 from pixviz.util.arrays import check_array, load_npz
 from pixviz.util.atomic_io import atomic_write
 from pixviz.util.errors import PixvizError
@@ -135,8 +137,6 @@ def find_keypoints(cmap: CompactMap, keypoints: dict[int, np.ndarray]) -> np.nda
 
 
 def _find_in_image(kps_K2: np.ndarray, idx_N: np.ndarray, uv_N2: np.ndarray) -> np.ndarray:
-    import cv2
-
     out = np.full(len(idx_N), -1, np.int64)
     inside = idx_N < len(kps_K2)
     at_index = np.full(len(idx_N), np.inf)
@@ -188,8 +188,6 @@ def attach(cmap: CompactMap, rec: pycolmap.Reconstruction) -> Fit:
 
 def export_scene(scene_dir: Path, out: Path) -> Path:
     """Write the compact map of a mapped scene folder."""
-    from pixviz.data.scene import load_scene
-
     scene = load_scene(scene_dir)
     if not scene.num_points3D:
         raise PixvizError("the scene has no 3D points: map it first", path=scene.root)

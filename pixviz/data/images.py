@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 
 import cv2
 import numpy as np
+from PIL import Image, UnidentifiedImageError
 
+from pixviz.util.atomic_io import atomic_write_bytes
 from pixviz.util.errors import PixvizError
 
 MAX_PIXELS = 100_000_000  # refuse decompression bombs before decoding
@@ -18,10 +21,6 @@ class ImageReadError(PixvizError):
 
 def _check_size(path: Path) -> None:
     """Refuse huge images from their header, before decoding allocates them."""
-    import warnings
-
-    from PIL import Image, UnidentifiedImageError
-
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", Image.DecompressionBombWarning)  # our own limit below decides
@@ -77,8 +76,6 @@ def read_gray(path: Path) -> np.ndarray:
 
 def write_image(path: Path, img: np.ndarray, *, quality: int = 95) -> None:
     """Write RGB (HxWx3) or single-channel images; PNG or JPEG by extension; atomically."""
-    from pixviz.util.atomic_io import atomic_write_bytes
-
     path = Path(path)
     arr = cv2.cvtColor(img, cv2.COLOR_RGB2BGR) if img.ndim == 3 else img
     ext = path.suffix.lower()

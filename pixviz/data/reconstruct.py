@@ -21,7 +21,11 @@ from pathlib import Path
 from typing import Literal
 
 import pycolmap
+from PIL import Image
 
+from pixviz.data.formats.splits import write_split
+from pixviz.data.scene import write_scene_model
+from pixviz.data.sfm import match_pairs, resolve_threads, sequential_pairs
 from pixviz.util import progress
 from pixviz.util.atomic_io import atomic_write, is_writable_dir
 from pixviz.util.errors import PixvizError
@@ -68,8 +72,6 @@ _EXIF_CAMERA = ((0, 271), (0, 272), (0x8769, 37386), (0x8769, 41989))
 
 def _camera_key(path: Path) -> tuple:
     """What decides a shared camera: the image size and its EXIF camera (None where it has none: video frames)."""
-    from PIL import Image
-
     with Image.open(path) as im:
         exif = im.getexif()
         tags = tuple((exif.get_ifd(ifd) if ifd else exif).get(tag) for ifd, tag in _EXIF_CAMERA)
@@ -138,8 +140,6 @@ def _check(scene_dir: Path) -> tuple[Path, list[str]]:
 def reconstruct(conf: SfmConfig, image_dir: Path, names: list[str], work: Path, clock: Stopwatch
                 ) -> pycolmap.Reconstruction:
     """SIFT, matching and mapping in ``work`` (which keeps ``database.db``); the largest model."""
-    from pixviz.data.sfm import match_pairs, resolve_threads, sequential_pairs
-
     pycolmap.logging.minloglevel = 2
     db = work / "database.db"
     ext = pycolmap.FeatureExtractionOptions()
@@ -198,9 +198,6 @@ def drop_test_observations(rec: pycolmap.Reconstruction, test: list[str]) -> Non
 
 def main(conf: SfmConfig, scene_dir: Path, *, clock: Stopwatch | None = None) -> SfmReport:
     """Map the images of ``scene_dir`` without poses; write the model, database and split into it."""
-    from pixviz.data.formats.splits import write_split
-    from pixviz.data.scene import write_scene_model
-
     scene_dir = Path(scene_dir)
     clock = clock if clock is not None else Stopwatch()
     image_dir, names = _check(scene_dir)

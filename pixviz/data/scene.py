@@ -17,9 +17,11 @@ from typing import Literal
 
 import numpy as np
 import pycolmap
+from PIL import Image, UnidentifiedImageError
 
 from pixviz.data.formats import cambridge, colmap, nvm, splits
 from pixviz.data.geometry import Pose
+from pixviz.data.images import read_gray, read_rgb
 from pixviz.util.arrays import check_array
 from pixviz.util.errors import PixvizError
 
@@ -79,8 +81,6 @@ class Scene:
 
     def load_rgb(self, name: str) -> np.ndarray:
         """The image as HxWx3 uint8 RGB."""
-        from pixviz.data.images import read_rgb
-
         return read_rgb(self.image_path(name))
 
     def observations(self, name: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -173,8 +173,6 @@ class Scene:
 
     def semantics(self, name: str) -> np.ndarray:
         """GT class map (H, W) uint8; see :attr:`semantic_classes`."""
-        from pixviz.data.images import read_gray
-
         path = (self.semantics_dir / name).with_suffix(".png")
         return check_array(read_gray(path), path=path, name="the class map", kinds="u", shape=self._size(name))
 
@@ -279,8 +277,6 @@ def build_reconstruction(
 
 
 def _image_size(path: Path) -> tuple[int, int]:
-    from PIL import Image, UnidentifiedImageError
-
     if not path.is_file():
         raise PixvizError("image file not found", path=path)
     try:

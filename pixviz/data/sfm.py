@@ -23,9 +23,10 @@ import pycolmap
 
 from pixviz.data import compact_map
 from pixviz.data.compact_map import CompactMap
+from pixviz.data.formats.splits import write_split
 from pixviz.data.scene import Scene, build_reconstruction, load_scene, write_scene_model
 from pixviz.util import progress
-from pixviz.util.atomic_io import is_writable_dir
+from pixviz.util.atomic_io import atomic_write, is_writable_dir
 from pixviz.util.errors import PixvizError
 from pixviz.util.stopwatch import Stopwatch, format_seconds, stage
 
@@ -327,8 +328,6 @@ def _prepare_out(scene: Scene, out: Path) -> None:
         if (scene.root / f).is_file() and not (out / f).exists():
             shutil.copyfile(scene.root / f, out / f)
     if scene.kind == "cambridge" and not (out / "train.txt").exists():
-        from pixviz.data.formats.splits import write_split
-
         write_split(out / "train.txt", scene.train_names)
         write_split(out / "test.txt", scene.test_names)
 
@@ -358,7 +357,6 @@ def main(conf: MapConfig, scene_dir: Path, *, out_dir: Path | None = None, clock
         if out_dir is not None:
             _prepare_out(scene, out)
         model_dir = write_scene_model(out, full)
-        from pixviz.util.atomic_io import atomic_write
 
         atomic_write(out / DATABASE_NAME, lambda p: shutil.copyfile(Path(tmp) / DATABASE_NAME, p))
     report.model_dir = model_dir

@@ -23,9 +23,12 @@ import signal
 import socket
 import subprocess
 import tempfile
+import threading
 import time
 import urllib.parse
 from pathlib import Path
+
+import rerun_cli
 
 from pixviz.util.errors import PixvizError
 
@@ -44,8 +47,6 @@ def rerun_binary() -> str:
     if env:
         return env
     try:
-        import rerun_cli
-
         exe = Path(rerun_cli.__file__).with_name("rerun")
         if exe.is_file() and os.access(exe, os.X_OK):
             return str(exe)
@@ -209,8 +210,6 @@ class WebViewer:
 
 def serve_until_interrupted(paths: list[str | Path], *, grpc_port: int = 0, web_port: int = 0) -> None:
     """Serve recordings until Ctrl-C or SIGTERM (what ``pixviz record --serve`` does); the server stops with it."""
-    import threading
-
     def _interrupt(signum, frame):
         raise KeyboardInterrupt
 

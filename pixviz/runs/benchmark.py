@@ -27,6 +27,7 @@ import pycolmap
 from pixviz.core.pnp import BACKENDS, PnPConfig, solve
 from pixviz.core.strategies import DENSE, GUIDED, SIFT
 from pixviz.data.geometry import Pose, unproject
+from pixviz.data.scene import load_scene
 from pixviz.util import progress
 
 _logger = logging.getLogger(__name__)
@@ -74,9 +75,13 @@ def bench_pnp(repeats: int) -> dict[str, dict[str, float]]:
 
 def bench_network(repeats: int, device: str, networks: list[str] | None = None) -> dict[str, Any]:
     """Forward times of the network configs ``networks`` (default: every config in ``CONFIGS``)."""
-    import torch
+    import torch  # lazy: torch costs 2.4 s at import (measured)
 
-    from pixviz.core.network import CONFIGS, build_model, count_parameters
+    from pixviz.core.network import (  # lazy: pixviz.core.network costs 2.6 s at import (measured)
+        CONFIGS,
+        build_model,
+        count_parameters,
+    )
 
     out: dict[str, Any] = {}
     jobs = [(c, h) for c in (CONFIGS if networks is None else networks) for h in NETWORK_HEIGHTS]
@@ -97,10 +102,13 @@ def bench_network(repeats: int, device: str, networks: list[str] | None = None) 
 
 
 def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -> dict[str, Any]:
-    from pixviz.core.localizer import localize_prediction
-    from pixviz.core.selection import SelectConfig
-    from pixviz.data.scene import load_scene
-    from pixviz.runs.localize_split import open_localizer
+    from pixviz.core.localizer import (
+        localize_prediction,  # lazy: pixviz.core.localizer costs 655 ms at import (measured)
+    )
+    from pixviz.core.selection import SelectConfig  # lazy: pixviz.core.selection costs 598 ms at import (measured)
+    from pixviz.runs.localize_split import (
+        open_localizer,  # lazy: pixviz.runs.localize_split costs 3.1 s at import (measured)
+    )
 
     scene = load_scene(scene_dir)
     loc = open_localizer(scene, ckpt, device=device)
@@ -124,7 +132,7 @@ def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -
         # What a user's query costs: decode the image, the network, selection (and the head on the selected cells
         # where the network has one), PnP. `localize_ms_per_query` adds the evaluation (GT depth, semantics).
         t0 = time.perf_counter()
-        from pixviz.core.inference import predict
+        from pixviz.core.inference import predict  # lazy: pixviz.core.inference costs 2.5 s at import (measured)
 
         localize_prediction(predict(loc.model, scene.load_rgb(name), device=loc.device), cam, sel, pnp)
         query.append((time.perf_counter() - t0) * 1e3)
@@ -148,7 +156,7 @@ MATCHING = {SIFT: {"strategy": SIFT}, "sift_opencv": {"strategy": SIFT, "sift_ex
 def bench_matching(loc, names: list[str]) -> dict[str, Any] | None:
     """Per query, each matching strategy in turn from nothing cached (its own network pass and extraction), so that
     the machine's drift (2x within an hour on the 2-core machine) hits all alike; None without a mapping database."""
-    from pixviz.core.selection import SelectConfig
+    from pixviz.core.selection import SelectConfig  # lazy: pixviz.core.selection costs 474 ms at import (measured)
 
     sets = {k: SelectConfig(**v) for k, v in MATCHING.items() if v["strategy"] in loc.strategies()}
     if SIFT not in sets:
@@ -175,9 +183,9 @@ def main(*, scene: Path | None = None, ckpt: Path | None = None, device: str = "
          max_queries: int = 20, networks: list[str] | None = None) -> dict[str, Any]:
     """Run every benchmark and return the figures (SPEC.md's ``bench --json``); ``networks``: the configs
     whose forward time is measured (default: all)."""
-    import torch
+    import torch  # lazy: torch costs 2.2 s at import (measured)
 
-    from pixviz.core.inference import resolve_device
+    from pixviz.core.inference import resolve_device  # lazy: pixviz.core.inference costs 2.2 s at import (measured)
 
     device = str(resolve_device(device))
     out: dict[str, Any] = {

@@ -6,6 +6,7 @@ import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pixviz.core.checkpoint import load_checkpoint
 from pixviz.core.inference import resolve_device
 from pixviz.core.localizer import Localizer
 from pixviz.core.pnp import PnPConfig
@@ -26,8 +27,6 @@ class LocalizeConfig:
 
 
 def open_localizer(scene: Scene, ckpt: Path, *, device: str = "auto") -> Localizer:
-    from pixviz.core.checkpoint import load_checkpoint
-
     device = str(resolve_device(device))  # auto -> cuda or cpu; a clear error when CUDA is absent
     model, _meta = load_checkpoint(ckpt, scene=scene, device=device)
     return Localizer(scene, model, device=device)

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from pixviz.data.scene import Scene, load_scene
+from pixviz.data.semantics import semantic_shares
 
 
 def summarize(scene: Scene) -> dict:
@@ -36,8 +37,6 @@ def summarize(scene: Scene) -> dict:
     if scene.num_points3D:
         info["points_bbox"] = np.round(np.stack([scene.points["xyz"].min(0), scene.points["xyz"].max(0)]), 4).tolist()
     if scene.has_semantics:
-        from pixviz.data.semantics import semantic_shares
-
         info["semantics"] = semantic_shares(scene)
     return info
 

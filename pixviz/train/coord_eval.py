@@ -26,7 +26,7 @@ import torch
 from pixviz.core.inference import predict, prepare_image
 from pixviz.core.losses import sample_at
 from pixviz.core.network import PixSelectNet
-from pixviz.data.geometry import unproject
+from pixviz.data.geometry import project, unproject
 from pixviz.data.scene import Scene
 from pixviz.util.errors import PixvizError
 
@@ -63,8 +63,6 @@ def _read_coords(model: PixSelectNet, rgb: np.ndarray, uv_N2: np.ndarray, device
 
 def visible_points(scene: Scene, name: str, depth: np.ndarray, tolerance: float = 0.03) -> np.ndarray:
     """Pixels (N, 2) of the map's 3D points that image ``name`` sees, by its GT depth."""
-    from pixviz.data.geometry import project
-
     if scene.num_points3D == 0:
         return np.zeros((0, 2))
     H, W = depth.shape

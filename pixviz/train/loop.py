@@ -36,6 +36,7 @@ from pixviz.core.checkpoint import check_scene, read_checkpoint, save_checkpoint
 from pixviz.core.inference import resolve_device
 from pixviz.core.network import NetConfig, PixSelectNet, get_config
 from pixviz.data.scene import Scene, load_scene
+from pixviz.rerun_log import training_hook
 from pixviz.train.dataset import TrainingSet
 from pixviz.train.distributed import DistContext, init_distributed, wrap_for_stage
 from pixviz.train.precision import use_bf16
@@ -89,8 +90,6 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
 
     hooks = [h for h in (on_step,) if h is not None]
     if conf.rerun and ctx.rank == 0:
-        from pixviz.rerun_log import training_hook
-
         hooks.append(training_hook(scene=scene, training_set=data, out=out))
     if start >= conf.total_iters:
         if ctx.rank == 0:

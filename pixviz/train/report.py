@@ -7,8 +7,10 @@ from typing import Any
 
 import numpy as np
 
+from pixviz.core.checkpoint import load_checkpoint
 from pixviz.core.inference import resolve_device
 from pixviz.data.scene import load_scene
+from pixviz.train.coord_eval import coord_errors, default_eval_names
 from pixviz.util.errors import PixvizError
 
 
@@ -31,9 +33,6 @@ def curve_summary(history: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
 def summarize(out: Path, scene_dir: Path, *, device: str = "auto") -> str:
     """A few lines on a finished training: the losses at the start and end of each stage, the speed, and the
     median scene-coordinate error (test images with GT depth, else train images)."""
-    from pixviz.core.checkpoint import load_checkpoint
-    from pixviz.train.coord_eval import coord_errors, default_eval_names
-
     scene = load_scene(scene_dir)
     model, meta = load_checkpoint(out, scene=scene, device=resolve_device(device))
     lines = [f"train: {meta['iteration']} {'head steps' if meta.get('stage') == 'head' else 'iterations'} -> {out}"]

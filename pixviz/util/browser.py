@@ -3,6 +3,7 @@ network beyond loopback (every host name but 127.0.0.1 and localhost resolves to
 
 from __future__ import annotations
 
+import base64
 from pathlib import Path
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -17,8 +18,6 @@ def screenshot(page, *, element=None) -> bytes:
     Through the DevTools protocol rather than ``page.screenshot()``, which first waits for ``document.fonts.ready``:
     on a freshly installed, loaded machine that wait ran past its 30 s limit in CI while the canvas was long drawn.
     """
-    import base64
-
     params: dict = {"format": "png"}
     if element is not None:
         box = element.bounding_box()

@@ -6,6 +6,8 @@ import logging
 import os
 import time
 
+from threadpoolctl import threadpool_limits
+
 _logger = logging.getLogger(__name__)
 
 
@@ -77,7 +79,7 @@ class ForwardThreads:
         if self.tuner is None:
             self.tuner = ThreadTuner()  # its window starts now
         if self.forwards % self.every == 1:  # the window since the last choice includes our own forwards
-            import torch
+            import torch  # lazy: torch costs 2.6 s at import (measured)
 
             torch.set_num_threads(self.tuner.choose())
         self.forwards += 1
@@ -100,6 +102,4 @@ def quiet_blas() -> None:
     forwards (its network took 104-171 ms per query in a pass against 62 ms alone)."""
     global _BLAS_LIMITER
     if _BLAS_LIMITER is None:
-        from threadpoolctl import threadpool_limits
-
         _BLAS_LIMITER = threadpool_limits(limits=1, user_api="blas")

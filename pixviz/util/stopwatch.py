@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 
 # When this module was first imported; `pixviz.cli` imports it first, so for a command this is its start.
 STARTED = time.perf_counter()
@@ -44,6 +44,4 @@ def format_seconds(seconds: float) -> str:
 
 def stage(clock: Stopwatch | None, name: str):
     """``clock.stage(name)``, or a no-op without a clock (library code times itself only when asked)."""
-    from contextlib import nullcontext
-
     return clock.stage(name) if clock is not None else nullcontext()

@@ -19,6 +19,7 @@ import pycolmap
 from pixviz.core.localizer import Localizer
 from pixviz.core.prediction import Prediction
 from pixviz.data.geometry import Pose, unproject
+from pixviz.data.images import write_image
 from pixviz.data.scene import Scene, build_reconstruction, load_scene, write_scene_model
 
 WIDTH, HEIGHT, FOCAL = 320, 240, 250.0
@@ -82,8 +83,6 @@ def _labels(P: np.ndarray) -> np.ndarray:
 def make_wall_scene(root: str | Path, *, n_train: int = 14, n_test: int = 7, n_points: int = 4000,
                     seed: int = 0) -> Scene:
     """Write the wall scene into ``root`` (COLMAP text model, images, depth, semantics) and load it."""
-    from pixviz.data.images import write_image
-
     root = Path(root)
     (root / "images").mkdir(parents=True, exist_ok=True)
     (root / "depth").mkdir(exist_ok=True)

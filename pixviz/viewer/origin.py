@@ -18,6 +18,8 @@ import ipaddress
 from collections.abc import Iterator
 from urllib.parse import urlsplit
 
+import websockets.asyncio.server as ws_server
+
 
 def is_loopback(host: str) -> bool:
     """A loopback address (127.0.0.0/8, ::1) or ``localhost``; no other name (``127.evil.example`` is not one)."""
@@ -48,8 +50,6 @@ def origin_allowed(origin: str | None, host_header: str | None, *, bind_host: st
 def refusing_foreign_origins(*, bind_host: str, allowed: tuple[str, ...] = ()) -> Iterator[None]:
     """While active, websocket servers that Viser starts refuse foreign Origins (wrap ``ViserServer(...)``: it
     returns once its server is listening)."""
-    import websockets.asyncio.server as ws_server
-
     real_serve = ws_server.serve
 
     def serve(handler, *args, process_request=None, **kwargs):

@@ -12,6 +12,8 @@ import threading
 import time
 from pathlib import Path
 
+from pixviz.rerun_log import APP_ID, QueryLogger, WebViewer, layout, log_compare_query, log_scene
+
 _logger = logging.getLogger(__name__)
 
 
@@ -43,15 +45,11 @@ class RerunLink:
         with self._lock:
             if self.rec is not None:
                 return self
-            import rerun as rr
-
-            from pixviz.rerun_log import APP_ID, QueryLogger, layout, log_scene
+            import rerun as rr  # lazy: rerun costs 648 ms at import (measured)
 
             bp = layout("compare", label_a="A", label_b="B")
             rec = rr.RecordingStream(APP_ID, recording_id=f"pixviz-view-{int(time.time())}")
             if self.serve:
-                from pixviz.rerun_log import WebViewer
-
                 self.web = WebViewer().start()
                 rec.connect_grpc(self.web.grpc_url, default_blueprint=bp)
             else:
@@ -73,8 +71,6 @@ class RerunLink:
             if labels:
                 self.ql.labels.update(labels)
             if set(results) == {"A", "B"}:
-                from pixviz.rerun_log import log_compare_query
-
                 log_compare_query(self.ql, self.index, results["A"], results["B"], pred, rgb=rgb)
             else:
                 self.ql.log(self.index, results, pred, rgb=rgb)

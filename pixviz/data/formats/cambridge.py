@@ -15,6 +15,7 @@ import numpy as np
 
 from pixviz.data.formats import splits
 from pixviz.data.geometry import Pose, quat_to_rotmat
+from pixviz.util.atomic_io import atomic_write_text
 from pixviz.util.errors import PixvizError
 
 HEADER_LINES = 3
@@ -68,8 +69,6 @@ def read_pose_list(path: Path) -> list[tuple[str, Pose]]:
 
 def write_pose_list(path: Path, entries: list[tuple[str, Pose]]) -> None:
     """Write a pose list in the Cambridge layout (used by tests and exports)."""
-    from pixviz.util.atomic_io import atomic_write_text
-
     rows = ["Visual Landmark Dataset V1", "ImageFile, Camera Position [X Y Z W P Q R]", ""]
     for name, pose in entries:
         c, q = pose.center, pose.qvec

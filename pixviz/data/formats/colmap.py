@@ -7,11 +7,13 @@ the error can name it (pycolmap's own message names only its C++ source line).
 from __future__ import annotations
 
 import math
+import shutil
 import tempfile
 from pathlib import Path
 
 import pycolmap
 
+from pixviz.data.formats.colmap_bin import check_binary_model
 from pixviz.util.atomic_io import replace_dir
 from pixviz.util.errors import PixvizError
 
@@ -52,8 +54,6 @@ def read_model(model_dir: Path) -> pycolmap.Reconstruction:
     if fmt == "txt":
         check_text_model(model_dir)
     else:
-        from pixviz.data.formats.colmap_bin import check_binary_model
-
         check_binary_model(model_dir, list(_MODEL_PARAMS.values()))  # (COLMAP's model ids are this order)
     try:
         return pycolmap.Reconstruction(model_dir)
@@ -75,8 +75,6 @@ def write_model(rec: pycolmap.Reconstruction, model_dir: Path, *, text: bool = T
         replace_dir(tmp, model_dir)
     finally:
         if tmp.exists():
-            import shutil
-
             shutil.rmtree(tmp, ignore_errors=True)
     return model_dir
 

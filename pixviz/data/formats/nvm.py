@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from pixviz.data.geometry import Pose, quat_to_rotmat
+from pixviz.util.atomic_io import atomic_write_text
 from pixviz.util.errors import PixvizError
 
 
@@ -132,8 +133,6 @@ def read_nvm(path: Path) -> NvmModel:
 
 def write_nvm(path: Path, model: NvmModel) -> None:
     """Write an NVM_V3 file (tests build Cambridge-format scenes with it)."""
-    from pixviz.util.atomic_io import atomic_write_text
-
     rows = ["NVM_V3", "", str(len(model.cameras))]
     for c in model.cameras:
         q, C = c.pose.qvec, c.pose.center

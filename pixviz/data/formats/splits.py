@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path, PurePosixPath
 
+from pixviz.util.atomic_io import atomic_write_text
 from pixviz.util.errors import PixvizError
 
 
@@ -42,6 +43,4 @@ def check_image_name(name: str, *, path: Path, line: int | None = None) -> None:
 
 
 def write_split(path: Path, names: list[str]) -> None:
-    from pixviz.util.atomic_io import atomic_write_text
-
     atomic_write_text(path, "".join(f"{n}\n" for n in names))
