@@ -489,9 +489,20 @@ def _until(page, check, timeout: float):
         time.sleep(2)
 
 
-def _go_to_step(page, step: int) -> None:
-    """Type ``step`` into the expanded time panel's time field, as a user would."""
-    page.mouse.dblclick(TIME_FIELD[0] * 1280, TIME_FIELD[1] * 800)
+def _lit_bar_y(png: bytes) -> float | None:
+    """The row of the lit play button (a blue square about 20 px wide at the left edge, below the views) as a
+    fraction of the height, or None: the panels' heights vary from load to load (the controls at 665 of 800 px, in
+    some loads at 615, where the fixed position saw nothing)."""
+    img = _rgb(png)
+    H = img.shape[0]
+    blue = ((img[:, 18:36, 2] > 180) & (img[:, 18:36, 0] < 120)).mean(1)
+    rows = [y for y in range(int(0.5 * H), H - 8) if blue[y - 8:y + 8].mean() > 0.5]
+    return None if not rows else (rows[0] + rows[-1]) / 2 / H
+
+
+def _go_to_step(page, step: int, bar_y: float = TIME_FIELD[1]) -> None:
+    """Type ``step`` into the expanded time panel's time field (on the controls' row ``bar_y``), as a user would."""
+    page.mouse.dblclick(TIME_FIELD[0] * 1280, bar_y * 800)
     page.keyboard.press("Control+A")
     page.keyboard.type(str(step))
     page.keyboard.press("Enter")
@@ -531,18 +542,22 @@ def test_demo_sized_recording_shows_the_first_query_in_chromium(tmp_path):
                 page = browser.new_page(viewport={"width": 1280, "height": 800})
                 page.goto(viewer.url, wait_until="load", timeout=120_000)
                 # the queries arrive: some query's image is drawn, with the time controls above the streams
-                png = _until(page, lambda png: _image_shown(png, images)[0] >= 0 and _time_controls(png), 600)
+                png = _until(page, lambda png: _image_shown(png, images)[0] >= 0 and (
+                    _time_controls(png) or _lit_bar_y(png) is not None), 600)
                 (shots / "loaded.png").write_bytes(png)
                 assert _image_shown(png, images)[0] >= 0, f"no query drawn: {_image_shown(png, images)} ({shots})"
-                assert _time_controls(png), f"the time panel is not expanded (no play button above the streams), " \
-                                            f"collapsed: {_time_controls(png, COLLAPSED_PLAY_BUTTON)} ({shots})"
-                if _playing(png):
-                    page.mouse.click(PLAY_BUTTON[0] * 1280, PLAY_BUTTON[1] * 800)  # pause, as a user would
-                    png = _until(page, lambda png: not _playing(png), timeout=60)
-                assert not _playing(png)
+                bar = _lit_bar_y(png) or PLAY_BUTTON[1]
+                # expanded: the controls above the streams, not at the bottom edge where the collapsed panel has them
+                assert bar < 0.9 and (_time_controls(png) or _lit_bar_y(png) is not None), \
+                    f"the time panel is not expanded, collapsed: {_time_controls(png, COLLAPSED_PLAY_BUTTON)} ({shots})"
+                button = (PLAY_BUTTON[0], bar)
+                if _playing(png, button):
+                    page.mouse.click(button[0] * 1280, bar * 800)  # pause, as a user would
+                    png = _until(page, lambda png: not _playing(png, button), timeout=60)
+                assert not _playing(png, button)
                 steps = {}
                 for step, index in (("first", first), ("last", last)):
-                    _go_to_step(page, 0 if step == "first" else len(names) - 1)
+                    _go_to_step(page, 0 if step == "first" else len(names) - 1, bar)
                     png = _until(page, lambda png, i=index: _image_shown(png, images)[0] == i, timeout=120)
                     (shots / f"{step}.png").write_bytes(png)
                     steps[step] = png
