@@ -51,6 +51,8 @@ ENCODER_LAYERS = (
 # Skip feature per decoder level (level k = stride 2**k): the encoder layer whose output has that stride.
 _SKIP_AT_LEVEL = {5: "conv5b", 4: "conv4b", 3: "conv3b", 2: "conv2", 1: "conv1"}
 ENCODER_STRIDE = 64  # conv6b
+import os
+_XFEAT_PYRAMID = tuple(float(f) for f in os.environ.get("PV_PYR", "0.5").split(","))
 # The encoder layers that `head_features="pyramid"` reads for each output stride: the last of each stride from the
 # output stride down to 64.
 _PYRAMID_LEVELS = {s: tuple(n for lv, n in ((3, "conv3b"), (4, "conv4b"), (5, "conv5b"), (6, "conv6b"))
@@ -111,6 +113,8 @@ class NetConfig:
                 raise ValueError("the xfeat backbone needs empty widths, output_stride 8 and head_width > 0")
             if self.heat_width < 1 or self.head_layers < 1 or self.head_patch % 2 == 0:
                 raise ValueError("heat_width must be >= 1, head_layers >= 1 and head_patch odd")
+            if self.head_features not in ("coord", "pyramid"):
+                raise ValueError(f"head_features must be coord or pyramid, not {self.head_features!r}")
             return
         if len(self.encoder_widths) != len(ENCODER_LAYERS):
             raise ValueError(f"encoder_widths needs {len(ENCODER_LAYERS)} values")
@@ -348,7 +352,7 @@ class PixSelectNet(nn.Module):
     def head_channels(self) -> int:
         """Channels per cell of :meth:`coord_features` (before the neighbourhood is unfolded)."""
         if self.conf.backbone == "xfeat":
-            return XFEAT_CHANNELS
+            return XFEAT_CHANNELS * (1 + len(_XFEAT_PYRAMID) if self.conf.head_features == "pyramid" else 1)
         c = self.coord_branch.hidden_channels
         if self.conf.head_features == "pyramid":
             c += self.heatmap_branch.hidden_channels
@@ -409,7 +413,16 @@ class PixSelectNet(nn.Module):
         h, w = -(-H // s), -(-W // s)
         if self.backbone is not None:
             feats = self.backbone(image_B3HW)
-            return feats["desc_B64hw"], feats
+            desc = feats["desc_B64hw"]
+            if self.conf.head_features == "pyramid":  # XFeat on smaller copies too: more context a cell
+                maps = [desc]
+                for f in _XFEAT_PYRAMID:
+                    small = F.interpolate(image_B3HW, scale_factor=f, mode="bilinear", align_corners=False,
+                                          antialias=True)
+                    maps.append(F.interpolate(self.backbone(small)["desc_B64hw"], size=desc.shape[-2:],
+                                              mode="bilinear", align_corners=False))
+                desc = torch.cat(maps, dim=1)
+            return desc, feats
         feats = self.encode(image_B3HW)
         hidden = self.coord_branch.hidden(feats)
         if self.conf.head_features == "pyramid":
