@@ -140,3 +140,32 @@ def test_automatic_step_counts_follow_the_buffer_within_bounds():
     assert auto_steps(600, 8, HEAT_STEPS) == 1500 and auto_steps(72, 8, HEAT_STEPS) == 600
     assert auto_steps(500_000, 4096, HEAD_STEPS) == round(16 * 500_000 / 4096)  # between the bounds: 16 passes
     assert preset("xfeat").head_iters == 0 and preset("xfeat").heat_iters == 0
+
+
+def test_the_xfeat_pyramid_reads_the_half_size_image_beside_the_image():
+    import torch.nn.functional as F
+
+    torch.manual_seed(0)
+    model = PixSelectNet(CONFIGS["xfeat"].replace(head_features="pyramid", head_width=16, head_layers=1)).eval()
+    assert model.head_channels == 128
+    image = torch.rand(1, 3, 96, 128)
+    with torch.inference_mode():
+        hidden, feats = model.coord_features(image)
+        half = model.backbone(F.interpolate(image, scale_factor=0.5, mode="bilinear", antialias=True))
+    assert hidden.shape == (1, 128, 12, 16)
+    assert torch.equal(hidden[:, :64], feats["desc_B64hw"])
+    coarse = F.interpolate(half["desc_B64hw"], size=(12, 16), mode="bilinear")  # 6 x 8 cells up to 12 x 16
+    assert torch.allclose(hidden[:, 64:], coarse, atol=1e-6)
+    assert not torch.allclose(hidden[:, 64:], hidden[:, :64], atol=0.1)
+    with pytest.raises(ValueError, match="coord or pyramid"):
+        CONFIGS["xfeat"].replace(head_features="blocks")
+
+
+def test_a_pyramid_head_reads_the_same_coordinates_at_selected_cells_as_on_the_dense_grid():
+    torch.manual_seed(0)
+    conf = CONFIGS["xfeat"].replace(head_features="pyramid", head_width=16, head_layers=1, input_height=96)
+    model = PixSelectNet(conf, torch.zeros(3), 5.0).eval()
+    rgb = (np.random.default_rng(0).random((96, 128, 3)) * 255).astype(np.uint8)
+    lazy, dense = predict(model, rgb), predict(model, rgb, lazy=False)
+    cells = np.array([0, 7, 50, lazy.heatmap_hw.size - 1])
+    assert np.allclose(lazy.coords_at(cells), dense.coords_hw3.reshape(-1, 3)[cells], atol=1e-5)

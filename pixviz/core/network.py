@@ -51,8 +51,8 @@ ENCODER_LAYERS = (
 # Skip feature per decoder level (level k = stride 2**k): the encoder layer whose output has that stride.
 _SKIP_AT_LEVEL = {5: "conv5b", 4: "conv4b", 3: "conv3b", 2: "conv2", 1: "conv1"}
 ENCODER_STRIDE = 64  # conv6b
-import os
-_XFEAT_PYRAMID = tuple(float(f) for f in os.environ.get("PV_PYR", "0.5").split(","))
+# The smaller copies of the image that XFeat also runs on for `head_features="pyramid"` (docs/mapping.md, B15-B16).
+_XFEAT_PYRAMID = (0.5,)
 # The encoder layers that `head_features="pyramid"` reads for each output stride: the last of each stride from the
 # output stride down to 64.
 _PYRAMID_LEVELS = {s: tuple(n for lv, n in ((3, "conv3b"), (4, "conv4b"), (5, "conv5b"), (6, "conv6b"))
@@ -85,7 +85,8 @@ class NetConfig:
         head_dilation: Cells between the neighbours the head reads (a wider context at the same input size).
         head_features: What the head reads at a cell: ``coord`` (the coordinate branch's last hidden layer) or
             ``pyramid`` (that, the heatmap branch's, and every encoder level from stride 8 down, upsampled
-            bilinearly to the output grid: more context per cell).
+            bilinearly to the output grid: more context per cell). On the xfeat backbone: ``coord`` its descriptors,
+            ``pyramid`` those and the descriptors of the half-size image, resized to the same grid.
     """
 
     name: str
