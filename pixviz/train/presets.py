@@ -121,10 +121,10 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     # end-to-end start instead (26 min in all: docs/mapping.md, E3) gave worse features.
     "cpu": TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4, mapping="buffer",
                        head_iters=4000, head_eval_every=500),
-    # The fast one (docs/mapping.md): XFeat's pretrained CNN frozen, both heads fitted on its features, no end-to-end
-    # training: 17 minutes on the default scene, about twice cpu's error there.
+    # The fast one (docs/mapping.md): XFeat's pretrained CNN frozen (on the image and its half), both heads fitted on
+    # its features, no end-to-end training: 20 minutes on the default scene, 1.5x cpu's error there.
     "xfeat": TrainConfig(config="cpu", backbone="xfeat", mapping="buffer", buffer_passes=2, head_dilation=5,
-                         head_iters=0, heat_iters=0),
+                         head_features="pyramid", head_iters=0, heat_iters=0),
     # The same network trained end to end only: what `cpu` starts with (docs/training.md).
     "cpu-end2end": TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4),
     # Tests: a few hundred iterations on tiny images.
@@ -132,7 +132,7 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
                         lr_schedule="constant", log_every=10, max_keypoints=512),
     # Tests: XFeat's heads on the tiny scene in a few hundred steps.
     "tiny-xfeat": TrainConfig(config="tiny", backbone="xfeat", mapping="buffer", iters_3d=0, iters_joint=0,
-                              buffer_passes=1, buffer_cells=64, buffer_height=240, head_width=64, head_layers=2,
+                              head_features="pyramid", buffer_passes=1, buffer_cells=64, buffer_height=240, head_width=64, head_layers=2,
                               head_iters=150, head_batch=1024, heat_width=16, heat_passes=1, heat_iters=60,
                               heat_batch=4),
 }
