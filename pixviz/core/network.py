@@ -415,7 +415,7 @@ class PixSelectNet(nn.Module):
         if self.backbone is not None:
             feats = self.backbone(image_B3HW)
             desc = feats["desc_B64hw"]
-            if self.conf.head_features == "pyramid":  # XFeat on smaller copies too: more context a cell
+            if self.conf.head_features == "pyramid":  # XFeat on smaller copies too: more context per cell
                 maps = [desc]
                 for f in _XFEAT_PYRAMID:
                     small = F.interpolate(image_B3HW, scale_factor=f, mode="bilinear", align_corners=False,

@@ -132,9 +132,9 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
                         lr_schedule="constant", log_every=10, max_keypoints=512),
     # Tests: XFeat's heads on the tiny scene in a few hundred steps.
     "tiny-xfeat": TrainConfig(config="tiny", backbone="xfeat", mapping="buffer", iters_3d=0, iters_joint=0,
-                              head_features="pyramid", buffer_passes=1, buffer_cells=64, buffer_height=240, head_width=64, head_layers=2,
-                              head_iters=150, head_batch=1024, heat_width=16, heat_passes=1, heat_iters=60,
-                              heat_batch=4),
+                              head_features="pyramid", buffer_passes=1, buffer_cells=64, buffer_height=240,
+                              head_width=64, head_layers=2, head_iters=150, head_batch=1024, heat_width=16,
+                              heat_passes=1, heat_iters=60, heat_batch=4),
 }
 
 
