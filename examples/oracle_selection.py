@@ -38,7 +38,7 @@ def oracle_selection(scene: Scene, loc: Localizer, names: list[str]) -> dict[str
         vis = visible_points(scene, name, gt.depth_HW)
         sfm = np.unique(np.floor(vis[:, 1] * h / H).astype(int) * w + np.floor(vis[:, 0] * w / W).astype(int))
         for key, cells in zip(KEYS, (sfm, np.argsort(err)[:200], np.arange(len(uv)))):
-            r = solve(uv[cells], xyz[cells], cam, PnPConfig())
+            r = solve(uv[cells], xyz[cells], cam, PnPConfig(backend="opencv", reproj_threshold=4.0))
             t_err[key].append(pose_error(r.pose, gt.pose)[0] if r.pose is not None else np.inf)
             finite = err[cells][np.isfinite(err[cells])]
             c_err[key].append(float(np.median(finite)) if len(finite) else np.nan)

@@ -136,10 +136,10 @@ def test_localize_writes_poses_and_results(tiny_scene, tiny_ckpt, tmp_path):
     assert f"localize: {n_ok}/{len(names)} localized -> {out}" in proc.stdout
     assert n_ok >= 1  # the untrained network still gives a (wrong) pose for most images: the pose lines are checked
     for r in rows:  # the settings used are in every row, the flag given included
-        assert r["select"]["strategy"] == "pixselect" and r["pnp"]["backend"] == "opencv"
-        assert r["pnp"]["iterations"] == 500
+        assert r["select"]["strategy"] == "pixselect" and r["pnp"]["backend"] == "poselib"
+        assert r["pnp"]["iterations"] == 500 and r["pnp"]["reproj_threshold"] == 16.0  # a cell strategy's own
         if r["status"] == "ok":
-            # (not n_inliers >= 4: the opencv backend recounts inliers after its LM refinement, fewer may remain)
+            # (not n_inliers >= 4: the opencv backend, given, recounts inliers after its LM refinement)
             assert r["n_keypoints"] >= 4 and 0 <= r["n_inliers"] <= r["n_keypoints"]
             assert math.isfinite(r["t_err"]) and math.isfinite(r["r_err_deg"])
             gt = scene.pose(r["name"])

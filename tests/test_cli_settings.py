@@ -20,7 +20,7 @@ BAD = [
     (["--guided-max-kps", "0"], "guided max keypoints 0"),
     (["--guided-candidates", "-1"], "guided candidates -1"),
     (["--sift-max-size", "0"], "SIFT max size 0"),
-    (["--reproj-threshold", "0"], "reprojection threshold 0.0 must be > 0"),
+    (["--reproj-threshold", "-1"], "reprojection threshold -1.0 must be >= 0 (0: the strategy's own)"),
     (["--iterations", "0"], "RANSAC iterations 0 < 1"),
     (["--confidence", "1"], "RANSAC confidence 1.0"),
 ]

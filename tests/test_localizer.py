@@ -7,8 +7,9 @@ import numpy as np
 import pycolmap
 import pytest
 
+from pixviz.core import strategies
 from pixviz.core.localizer import localize_prediction
-from pixviz.core.pnp import PnPConfig
+from pixviz.core.pnp import PnPConfig, solve
 from pixviz.core.prediction import Prediction
 from pixviz.core.result import QueryGT
 from pixviz.core.selection import SelectConfig
@@ -54,6 +55,23 @@ def test_oracle_prediction_recovers_pose(strategy):
     row = res.to_json()
     json.dumps(row, allow_nan=False)
     assert row["status"] == "ok" and len(row["pose"]["qvec"]) == 4 and row["select"]["strategy"] == strategy
+
+
+def test_a_ransac_threshold_of_0_is_the_strategys_own():
+    """The default threshold (0) is 16 px for network cells and 4 px for matched keypoints, and it is the one PnP
+    runs with and the result records; a threshold given is kept; :func:`solve` refuses an unfilled 0."""
+    pred, _ = oracle(POSE, noise=0.15)  # about 7 px of noise at 6 m (focal 280)
+    sel = SelectConfig(strategy="dense")
+    auto = localize_prediction(pred, CAM, sel, PnPConfig(), gt=QueryGT(pose=POSE))
+    given = localize_prediction(pred, CAM, sel, PnPConfig(reproj_threshold=4.0), gt=QueryGT(pose=POSE))
+    assert auto.pnp.reproj_threshold == strategies.CELL_PX == 16.0 and given.pnp.reproj_threshold == 4.0
+    assert auto.to_json()["pnp"]["reproj_threshold"] == 16.0 and auto.pnp.backend == "poselib"
+    assert auto.inlier_ratio > given.inlier_ratio + 0.3  # the 16 px reached the solver
+    for name, px in (("sift", 4.0), ("guided", 4.0), ("xfeat", 4.0), ("pixselect", 16.0), ("xfeat_rel", 16.0)):
+        assert strategies.pnp_for(name, PnPConfig()).reproj_threshold == px, name
+    assert strategies.pnp_for("sift", PnPConfig(reproj_threshold=7.0)).reproj_threshold == 7.0
+    with pytest.raises(ValueError, match="strategy's own"):
+        solve(pred.uv_hw2.reshape(-1, 2), pred.coords_hw3.reshape(-1, 3), CAM, PnPConfig())
 
 
 def test_nothing_passes_threshold_is_a_failed_result():

@@ -53,7 +53,7 @@ def test_pnp_recovers_bundler_pose_with_30pct_outliers(views, backend):
 @pytest.mark.parametrize("backend", BACKENDS)
 def test_pnp_failures_are_results(views, backend):
     view = next(iter(views.values()))
-    conf = PnPConfig(backend=backend)
+    conf = PnPConfig(backend=backend, reproj_threshold=4.0)
     assert solve(view.uv_N2[:3], view.xyz_N3[:3], view.camera, conf).status == "failed: too few keypoints"
     bad = view.xyz_N3.copy()
     bad[0, 0] = np.nan
@@ -87,6 +87,6 @@ def test_pnp_pose_without_min_points_inliers_is_a_failure(views, monkeypatch):
             return Pose.identity(), np.arange(len(uv)) < kept
 
         monkeypatch.setitem(pnp._SOLVERS, "opencv", backend)
-        res = solve(view.uv_N2, view.xyz_N3, view.camera, PnPConfig())
+        res = solve(view.uv_N2, view.xyz_N3, view.camera, PnPConfig(backend="opencv", reproj_threshold=4.0))
         assert res.status == ("ok" if kept >= pnp.MIN_POINTS else "failed: too few inliers"), kept
         assert res.n_inliers == (kept if res.ok else 0)

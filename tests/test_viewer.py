@@ -180,6 +180,8 @@ def test_query_picker_order_and_frustum_click(app, wall):
 
 
 def test_diagnosis_names_the_failure(app, wall):
+    # OpenCV at 4 px, as the oracle's hard query was made for (PoseLib at the cells' 16 px finds a pose 2% off)
+    app.set_settings(pnp="opencv", reproj_threshold=4.0)
     app.select(wall.test_names[-1])  # mostly outliers, uninformative heatmap
     text = app.diagnosis.content
     assert "median 3D err vs GT" in text and "on sky" in text
@@ -283,7 +285,7 @@ def test_without_a_checkpoint_the_viewer_offers_sift_and_xfeat(tiny_scene, tmp_p
         assert app.strategies == ["sift", "xfeat"] and list(app.controls_a.strategy.options) == ["sift", "xfeat"]
         assert app.wait_split(300) and len(app.split_results["A"]) == len(app.names)
         r = app.results["A"]
-        assert r.select.strategy == "sift" and r.pnp.backend == "opencv"
+        assert r.select.strategy == "sift" and r.pnp.backend == "poselib" and r.pnp.reproj_threshold == 4.0
         assert "on person" in app.diagnosis.content and "median 3D err vs GT" in app.diagnosis.content
         app.set_settings(pnp="pycolmap", reproj_threshold=6.0)
         assert app.results["A"].pnp.backend == "pycolmap" and app.results["A"].timings["extract"] > 0

@@ -1,4 +1,4 @@
-"""PnP-RANSAC on 2D-3D correspondences: OpenCV (the paper's), pycolmap or PoseLib, distortion included.
+"""PnP-RANSAC on 2D-3D correspondences: PoseLib (the default), OpenCV (the paper's) or pycolmap, distortion included.
 
 All backends take pixel coordinates in the COLMAP convention and a ``pycolmap.Camera``; the pose is world-to-camera.
 A failure is a result with a reason, never an exception; a pose is ``ok`` only with at least ``MIN_POINTS`` inliers
@@ -25,10 +25,18 @@ MIN_POINTS = 4
 
 @dataclass(frozen=True)
 class PnPConfig:
-    """PnP-RANSAC settings (the paper's ablation uses 100 iterations and 3 px)."""
+    """PnP-RANSAC settings (the paper's ablation uses 100 iterations and 3 px, OpenCV).
 
-    backend: Backend = field(default="opencv", metadata={"flag": "pnp"})
-    reproj_threshold: float = 4.0
+    PoseLib's LO-RANSAC with its robust refinement is the default: more accurate than OpenCV's RANSAC + LM on every
+    strategy measured, and 10x faster on a selection's few hundred cells (docs/results.md, "PnP backend and
+    threshold"). ``reproj_threshold`` 0 is the strategy's own (:attr:`pixviz.core.strategies.StrategyInfo.ransac_px`),
+    which :func:`pixviz.core.strategies.pnp_for` fills in before :func:`solve`.
+    """
+
+    backend: Backend = field(default="poselib", metadata={"flag": "pnp"})
+    reproj_threshold: float = field(default=0.0, metadata={
+        "help": "RANSAC inlier threshold, pixels; 0: the strategy's own (4 for matched keypoints, 16 for network "
+                "cells)"})
     iterations: int = 1000
     confidence: float = 0.9999
     refine: bool = True
@@ -39,8 +47,8 @@ def pnp_problem(conf: PnPConfig) -> str | None:
     """Why ``conf`` cannot run, or None."""
     if conf.backend not in BACKENDS:
         return f"unknown PnP backend {conf.backend!r}"
-    if not (np.isfinite(conf.reproj_threshold) and conf.reproj_threshold > 0):
-        return f"reprojection threshold {conf.reproj_threshold} must be > 0"
+    if not (np.isfinite(conf.reproj_threshold) and conf.reproj_threshold >= 0):
+        return f"reprojection threshold {conf.reproj_threshold} must be >= 0 (0: the strategy's own)"
     if conf.iterations < 1:
         return f"RANSAC iterations {conf.iterations} < 1"
     if not (np.isfinite(conf.confidence) and 0 < conf.confidence < 1):
@@ -140,6 +148,8 @@ def solve(uv_N2: np.ndarray, xyz_N3: np.ndarray, camera: pycolmap.Camera, conf: 
 
     if n != len(xyz):
         raise ValueError("uv and xyz differ in length")
+    if not conf.reproj_threshold > 0:
+        raise ValueError("a threshold of 0 is the strategy's own: fill it in with pixviz.core.strategies.pnp_for")
     if not (np.isfinite(uv).all() and np.isfinite(xyz).all()):
         return fail("non-finite output")
     if n < MIN_POINTS:

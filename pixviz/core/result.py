@@ -147,6 +147,7 @@ def diagnose(uv_N2: np.ndarray, xyz_N3: np.ndarray, inliers_N: np.ndarray, camer
 def failed_result(name: str, sel: SelectConfig, pnp: PnPConfig, reason: str, *,
                   gt_pose: Pose | None = None) -> QueryResult:
     """A result with no keypoints and no pose that carries ``reason`` (``status == "failed: REASON"``)."""
+    pnp = strategies.pnp_for(sel.strategy, pnp)
     empty = np.zeros(0)
     return QueryResult(name, f"failed: {reason}", None, gt_pose, float("inf"), float("inf"), empty.astype(int),
                        np.zeros((0, 2)), np.zeros((0, 3)), empty, empty.astype(bool),
@@ -158,8 +159,10 @@ def solved_result(name: str, sel: SelectConfig, pnp: PnPConfig, *, camera: pycol
                   timings: dict[str, float], failure: str | None = None) -> QueryResult:
     """PnP on the correspondences (unless ``failure`` says why not), the errors against ``gt`` and the diagnosis.
 
-    ``timings`` holds ``network`` and ``select`` (and any stage in between); ``pnp`` and ``total`` are added.
+    ``timings`` holds ``network`` and ``select`` (and any stage in between); ``pnp`` and ``total`` are added. The
+    result holds the PnP settings used (a threshold of 0 filled in: :func:`pixviz.core.strategies.pnp_for`).
     """
+    pnp = strategies.pnp_for(sel.strategy, pnp)
     if failure is None:
         r = solve(uv_N2, xyz_N3, camera, pnp)
         status, pose, mask, t_pnp = r.status, r.pose, r.inlier_mask, r.ms

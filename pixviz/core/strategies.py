@@ -14,6 +14,7 @@ heatmap and coordinates as filter and prior where the entry says so: :mod:`pixvi
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -36,6 +37,11 @@ XFEAT: Strategy = "xfeat"
 XFEAT_REL: Strategy = "xfeat_rel"
 
 _SIFT_READS = ("sift_max_size", "sift_first_octave")
+# RANSAC's inlier threshold (pixels) where the PnP settings leave it 0: matched keypoints are placed to a pixel, a
+# network cell's coordinate is a metre off at 20 m (about 25 px here); 4 and 16 measured best of 4-24 px with
+# PoseLib on the default scene and templeRing (docs/results.md, "PnP backend and threshold").
+KEYPOINT_PX = 4.0
+CELL_PX = 16.0
 
 
 @dataclass(frozen=True)
@@ -74,6 +80,11 @@ class StrategyInfo:
         """The scene's mapping database: the SIFT map's descriptors, or (XFeat's features) a scene that `pixviz map`
         made, whose posed train images the XFeat map is triangulated from."""
         return self.family in ("classical", "matched")
+
+    @property
+    def ransac_px(self) -> float:
+        """RANSAC's inlier threshold when the PnP settings leave it to the strategy (network cells or keypoints)."""
+        return CELL_PX if self.family in ("heatmap", "backbone") else KEYPOINT_PX
 
     @property
     def needs_backbone(self) -> bool:
@@ -130,6 +141,13 @@ def available(*, network: bool, backbone: bool, database: bool) -> list[str]:
     return [n for n, s in TABLE.items()
             if (network or not s.needs_network) and (backbone or not s.needs_backbone)
             and (database or not s.needs_database)]
+
+
+def pnp_for(strategy: str, pnp):
+    """``pnp`` (a :class:`~pixviz.core.pnp.PnPConfig`) with a threshold of 0 replaced by the strategy's own."""
+    if pnp.reproj_threshold > 0 or strategy not in TABLE:
+        return pnp
+    return dataclasses.replace(pnp, reproj_threshold=TABLE[strategy].ransac_px)
 
 
 def features_of(sel) -> Features:

@@ -25,7 +25,7 @@ import numpy as np
 import pycolmap
 
 from pixviz.core.pnp import BACKENDS, PnPConfig, solve
-from pixviz.core.strategies import DENSE, GUIDED, SIFT, XFEAT
+from pixviz.core.strategies import DENSE, GUIDED, KEYPOINT_PX, SIFT, XFEAT
 from pixviz.data.geometry import Pose, unproject
 from pixviz.data.scene import load_scene
 from pixviz.util import progress
@@ -65,7 +65,7 @@ def bench_pnp(repeats: int) -> dict[str, dict[str, float]]:
     jobs = [(b, n) for b in BACKENDS for n in PNP_COUNTS]
     for backend, n in progress.bar(jobs, desc="bench: PnP", unit="case"):
         uv, xyz, cam = synthetic_correspondences(n)
-        conf = PnPConfig(backend=backend)
+        conf = PnPConfig(backend=backend, reproj_threshold=KEYPOINT_PX)
         res = solve(uv, xyz, cam, conf)
         if not res.ok:
             _logger.warning("PnP %s at %d failed: %s", backend, n, res.status)

@@ -33,7 +33,7 @@ class Settings:
 
     @property
     def label(self) -> str:
-        p = self.pnp
+        p = strategies.pnp_for(self.select.strategy, self.pnp)
         return f"{strategies.label(self.select)} | {p.backend} {p.reproj_threshold:g}px {p.iterations}it"
 
 

@@ -44,8 +44,9 @@ class SettingsControls:
         self.max_kps = gui.add_slider("max keypoints", 10, 5000, 10, int(min(max(s.max_kps, 10), 5000)),
                                       hint="K: at most this many keypoints (pixselect, high, low, random)")
         self.pnp = gui.add_dropdown("PnP backend", list(BACKENDS), initial_value=p.backend)
-        self.reproj = gui.add_slider("reproj. threshold px", 0.5, 30.0, 0.5, float(p.reproj_threshold),
-                                     hint="RANSAC inlier threshold (pixels)")
+        self.reproj = gui.add_slider("reproj. threshold px", 0.0, 30.0, 0.5, float(p.reproj_threshold),
+                                     hint="RANSAC inlier threshold (pixels; 0: the strategy's own, 4 for matched "
+                                          "keypoints, 16 for network cells)")
         self.iterations = gui.add_number("RANSAC iterations", int(p.iterations), min=1, max=100000, step=1)
         self.guided_threshold = gui.add_slider("guided: heat >=", 0.0, 1.0, 0.01, float(s.guided_threshold),
                                                hint="guided: keep keypoints where the heatmap scores this much")
