@@ -551,9 +551,11 @@ def test_demo_sized_recording_shows_the_first_query_in_chromium(tmp_path):
                 assert bar < 0.9 and (_time_controls(png) or _lit_bar_y(png) is not None), \
                     f"the time panel is not expanded, collapsed: {_time_controls(png, COLLAPSED_PLAY_BUTTON)} ({shots})"
                 button = (PLAY_BUTTON[0], bar)
-                if _playing(png, button):
-                    page.mouse.click(button[0] * 1280, bar * 800)  # pause, as a user would
-                    png = _until(page, lambda png: not _playing(png, button), timeout=60)
+                for _ in range(3):  # pause, as a user would; a click while the stream still loads can be lost
+                    if not _playing(png, button):
+                        break
+                    page.mouse.click(button[0] * 1280, bar * 800)
+                    png = _until(page, lambda png: not _playing(png, button), timeout=30)
                 assert not _playing(png, button)
                 steps = {}
                 for step, index in (("first", first), ("last", last)):
