@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 
 from pixviz.core.checkpoint import load_checkpoint, read_checkpoint
-from pixviz.core.network import build_model, get_config, patch_at, unfold_patches
+from pixviz.core.network import build_model, get_config, patch_at, patches_at_cells, unfold_patches
 from pixviz.data.scene import load_scene
 from pixviz.train.buffer_mapping import head_network
 from pixviz.train.dataset import AugmentConfig, TrainingSet
@@ -40,6 +40,15 @@ def test_patch_reads_at_cell_centres_equal_inference_unfold(dilation):
         assert torch.isclose(rows[i * w + j, 0], hidden[0, 0, i - dilation, j - dilation], atol=1e-6)
         _, coords = model(image)  # the forward runs the head on every cell
         assert torch.allclose(model.head_coords(rows).T.reshape(3, h, w), coords[0], atol=1e-5)
+
+
+@pytest.mark.parametrize(("patch", "dilation"), [(3, 1), (3, 5), (5, 2), (1, 1)])
+def test_patches_gathered_at_cells_equal_the_unfolded_grid(patch, dilation):
+    """The lazy head's reads (a query's few cells, borders included) are exactly the dense grid's unfold."""
+    hidden = torch.randn(1, 6, 7, 9, generator=torch.Generator().manual_seed(0))
+    dense = unfold_patches(hidden, patch, dilation)[0].flatten(1).T  # (h * w, C * patch**2)
+    cells = torch.tensor([0, 8, 31, 62, 40, 40])  # corners, an inner cell, a repeat
+    assert torch.equal(patches_at_cells(hidden, cells, patch, dilation), dense[cells])
 
 
 @pytest.fixture(scope="module")

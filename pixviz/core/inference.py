@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from pixviz.core.backbone import XFeatMaps
-from pixviz.core.network import NetConfig, PixSelectNet, unfold_patches
+from pixviz.core.network import NetConfig, PixSelectNet, patches_at_cells
 from pixviz.core.prediction import Prediction
 from pixviz.util.errors import PixvizError
 
@@ -142,12 +142,13 @@ def predict(model: PixSelectNet, rgb_HW3_uint8: np.ndarray, *, device: str | tor
 
 
 def _head_at_cells(model: PixSelectNet, hidden_1Chw: torch.Tensor):
-    """A function of flat cell indices running the coordinate head on those cells only (cell i*w + j)."""
-    patches_DN = unfold_patches(hidden_1Chw, model.conf.head_patch, model.conf.head_dilation)[0].flatten(1)
+    """A function of flat cell indices running the coordinate head on those cells only (cell i*w + j), their
+    neighbourhoods gathered for those cells only."""
 
     def coords_at(cells_N: np.ndarray) -> np.ndarray:
-        idx = torch.from_numpy(np.asarray(cells_N, dtype=np.int64)).to(patches_DN.device)
+        idx = torch.from_numpy(np.asarray(cells_N, dtype=np.int64)).to(hidden_1Chw.device)
         with torch.inference_mode():
-            return model.head_coords(patches_DN[:, idx].T).float().cpu().numpy()
+            feat_ND = patches_at_cells(hidden_1Chw, idx, model.conf.head_patch, model.conf.head_dilation)
+            return model.head_coords(feat_ND).float().cpu().numpy()
 
     return coords_at

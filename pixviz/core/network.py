@@ -258,6 +258,17 @@ def unfold_patches(hidden_BChw: torch.Tensor, patch: int, dilation: int = 1) -> 
     return F.unfold(padded, patch, dilation=dilation).view(B, C * patch * patch, h, w)
 
 
+def patches_at_cells(hidden_1Chw: torch.Tensor, cells_N: torch.Tensor, patch: int, dilation: int = 1) -> torch.Tensor:
+    """``(N, C * patch**2)``: :func:`unfold_patches` of flat cells ``i * w + j`` only (the same values: replicated
+    borders are clamped indices), for a query that needs a few hundred of its thousands of cells."""
+    _, C, h, w = hidden_1Chw.shape
+    r = patch // 2
+    d = torch.arange(-r, r + 1, device=cells_N.device) * dilation
+    rows = ((cells_N // w)[:, None, None] + d[None, :, None]).clamp_(0, h - 1)  # (N, patch, 1)
+    cols = ((cells_N % w)[:, None, None] + d[None, None, :]).clamp_(0, w - 1)  # (N, 1, patch)
+    return hidden_1Chw[0][:, rows, cols].permute(1, 0, 2, 3).reshape(len(cells_N), C * patch * patch)
+
+
 class CoordHead(nn.Module):
     """A per-cell MLP from a neighbourhood of hidden features to a scene-coordinate offset (ACE's head, as
     ``Linear`` layers on ``(N, D)`` rows: the same as 1x1 convolutions, and it runs on any subset of cells)."""
@@ -458,4 +469,4 @@ def build_model(conf: NetConfig | str, coord_mean: Any = None, coord_scale: floa
 
 
 __all__ = ["CONFIGS", "CoordHead", "HeatHead", "NetConfig", "PixSelectNet", "build_model", "count_parameters",
-           "get_config", "normalize_image", "patch_at", "unfold_patches"]
+           "get_config", "normalize_image", "patch_at", "patches_at_cells", "unfold_patches"]
