@@ -16,11 +16,13 @@ import numpy as np
 import poselib
 import pycolmap
 
+from pixviz.core.strategies import CELL_PX, KEYPOINT_PX
 from pixviz.data.geometry import Pose, calibration_matrix, opencv_dist_coeffs
 
 Backend = Literal["opencv", "pycolmap", "poselib"]
 BACKENDS: tuple[str, ...] = ("opencv", "pycolmap", "poselib")
 MIN_POINTS = 4
+OWN_THRESHOLD = f"0: the strategy's own ({KEYPOINT_PX:g} for matched keypoints, {CELL_PX:g} for network cells)"
 
 
 @dataclass(frozen=True)
@@ -34,9 +36,7 @@ class PnPConfig:
     """
 
     backend: Backend = field(default="poselib", metadata={"flag": "pnp"})
-    reproj_threshold: float = field(default=0.0, metadata={
-        "help": "RANSAC inlier threshold, pixels; 0: the strategy's own (4 for matched keypoints, 16 for network "
-                "cells)"})
+    reproj_threshold: float = field(default=0.0, metadata={"help": f"RANSAC inlier threshold, pixels; {OWN_THRESHOLD}"})
     iterations: int = 1000
     confidence: float = 0.9999
     refine: bool = True

@@ -9,7 +9,7 @@ from collections.abc import Callable
 import viser
 
 from pixviz.core.guided import AUTO_FACTOR
-from pixviz.core.pnp import BACKENDS, PnPConfig
+from pixviz.core.pnp import BACKENDS, OWN_THRESHOLD, PnPConfig
 from pixviz.core.strategies import TABLE, default_comparison
 from pixviz.viewer.compute import Settings
 
@@ -45,8 +45,7 @@ class SettingsControls:
                                       hint="K: at most this many keypoints (pixselect, high, low, random)")
         self.pnp = gui.add_dropdown("PnP backend", list(BACKENDS), initial_value=p.backend)
         self.reproj = gui.add_slider("reproj. threshold px", 0.0, 30.0, 0.5, float(p.reproj_threshold),
-                                     hint="RANSAC inlier threshold (pixels; 0: the strategy's own, 4 for matched "
-                                          "keypoints, 16 for network cells)")
+                                     hint=f"RANSAC inlier threshold (pixels; {OWN_THRESHOLD})")
         self.iterations = gui.add_number("RANSAC iterations", int(p.iterations), min=1, max=100000, step=1)
         self.guided_threshold = gui.add_slider("guided: heat >=", 0.0, 1.0, 0.01, float(s.guided_threshold),
                                                hint="guided: keep keypoints where the heatmap scores this much")
