@@ -124,7 +124,7 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     # The fast one (docs/mapping.md): XFeat's pretrained CNN frozen (on the image and its half), both heads fitted on
     # its features (4 buffer passes), no end-to-end training: a fifth of cpu's minutes on the default scene.
     "xfeat": TrainConfig(config="cpu", backbone="xfeat", mapping="buffer", head_dilation=5, head_features="pyramid",
-                         head_iters=0, head_lr=4e-3, heat_iters=0),
+                         head_iters=0, head_lr=8e-3, heat_iters=0),
     # The same network trained end to end only: what `cpu` starts with (docs/training.md).
     "cpu-end2end": TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4),
     # Tests: a few hundred iterations on tiny images.
