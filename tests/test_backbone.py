@@ -139,7 +139,7 @@ def test_automatic_step_counts_follow_the_buffer_within_bounds():
     assert auto_steps(1_164_928, 4096, HEAD_STEPS) == 4000 and auto_steps(136_538, 4096, HEAD_STEPS) == 1500
     assert auto_steps(600, 8, HEAT_STEPS) == 1500 and auto_steps(72, 8, HEAT_STEPS) == 600
     assert auto_steps(500_000, 4096, HEAD_STEPS) == round(16 * 500_000 / 4096)  # between the bounds: 16 passes
-    assert preset("xfeat").head_iters == 0 and preset("xfeat").heat_iters == 0
+    assert preset("cpu").head_iters == 0 and preset("cpu").heat_iters == 0
 
 
 def test_the_xfeat_pyramid_reads_the_half_size_image_beside_the_image():

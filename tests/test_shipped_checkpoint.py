@@ -1,7 +1,8 @@
-"""The checkpoint shipped in examples/ (the project's own `cpu` training on the default synthetic scene) still
-loads, fits the scene `pixviz demo` generates, and on that scene's test views predicts scene coordinates and
-localizes as well as it was measured to."""
+"""The checkpoints shipped in examples/ for the default synthetic scene (the `cpu` preset's, on XFeat, which the demo
+loads; and `cpu-own`'s, the own encoder's) still load, fit the scene `pixviz demo` generates, and on that scene's
+test views predict scene coordinates and localize as well as they were measured to."""
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -14,8 +15,23 @@ from pixviz.core.selection import SelectConfig
 from pixviz.data.scene import Scene, build_reconstruction
 from pixviz.runs.defaults import SHIPPED
 
-CKPT = SHIPPED["default"]
-pytestmark = pytest.mark.skipif(not CKPT.is_file(), reason=f"no shipped checkpoint at {CKPT}")
+
+@dataclass(frozen=True)
+class Shipped:
+    """A shipped checkpoint and what it was measured to do on the 4 views below (bounds a little above)."""
+
+    path: Path
+    network: str  # net_config's name
+    max_mb: float
+    coord_m: float  # the pooled median coordinate error on the facades
+    t_median_m: float  # dense's and pixselect's median position error
+    t_max_m: float  # ... and the worst view's
+
+
+SHIPPED_CKPTS = [Shipped(SHIPPED["default"], "xfeat", 6.0, COORD_M, T_MEDIAN_M, T_MAX_M),
+                 Shipped(SHIPPED["default"].with_name("pixselect_default_cpu_own.pt"), "cpu", 12.0, 1.0, 4.0, 8.0)]
+CKPTS = [pytest.param(c, id=c.path.stem, marks=pytest.mark.skipif(not c.path.is_file(), reason=f"no {c.path}"))
+         for c in SHIPPED_CKPTS]
 
 
 def default_scene_without_rendering() -> Scene:
@@ -31,10 +47,15 @@ def default_scene_without_rendering() -> Scene:
                  sorted(n for n, _, s in items if s == "test"))
 
 
-def test_shipped_checkpoint_fits_the_default_scene():
-    model, meta = load_checkpoint(CKPT, scene=default_scene_without_rendering())  # fingerprint check inside
-    assert meta["finished"] and meta["net_config"]["name"] == "cpu" and meta.get("optimizer") is None
-    assert CKPT.stat().st_size < 12e6
+def test_the_demo_loads_the_cpu_presets_checkpoint():
+    assert SHIPPED["default"].name == "pixselect_default_cpu.pt" and SHIPPED_CKPTS[0].path == SHIPPED["default"]
+
+
+@pytest.mark.parametrize("ckpt", CKPTS)
+def test_shipped_checkpoint_fits_the_default_scene(ckpt):
+    model, meta = load_checkpoint(ckpt.path, scene=default_scene_without_rendering())  # fingerprint checks inside
+    assert meta["finished"] and meta["net_config"]["name"] == ckpt.network and meta.get("optimizer") is None
+    assert ckpt.path.stat().st_size < ckpt.max_mb * 1e6
 
 
 # The first frame of each test walk of the default scene (4 walks): rendered here exactly as `pixviz synth` renders
@@ -66,18 +87,19 @@ def rendered_views():
     return scene, views
 
 
-def test_shipped_checkpoint_localizes_its_test_views(rendered_views):
-    """On the default scene's test views, the shipped network's scene coordinates on the facades are within a
-    metre of GT (measured: pooled median 0.56 m; 0.35 m over the whole test split at the SfM pixels, scene extent
-    85 m), and dense and PixSelect PnP each recover the GT pose to a few metres (measured: medians 2.3 m and
-    2.1 m, worst view 3.5 m)."""
+@pytest.mark.parametrize("ckpt", CKPTS)
+def test_shipped_checkpoint_localizes_its_test_views(rendered_views, ckpt):
+    """On the default scene's test views, the shipped network's scene coordinates on the facades are within its
+    measured bound of GT (scene extent 85 m), and dense and PixSelect PnP each recover the GT pose to within theirs
+    (measured, docs/results.md: the `cpu` preset's MEASURED_XFEAT; `cpu-own`'s pooled median 0.56 m, PnP medians
+    2.3 m and 2.1 m, worst view 3.5 m)."""
     from pixviz.core.inference import predict
     from pixviz.core.result import QueryGT
     from pixviz.data.geometry import unproject
     from pixviz.synth.world import FACADE, REPETITIVE
 
     scene, views = rendered_views
-    model, _ = load_checkpoint(CKPT, scene=scene)
+    model, _ = load_checkpoint(ckpt.path, scene=scene)
     errors, t_errs = [], {"dense": [], "pixselect": []}
     for name, frame in views:
         pred = predict(model, frame.rgb)
@@ -98,6 +120,7 @@ def test_shipped_checkpoint_localizes_its_test_views(rendered_views):
             assert res.ok, (name, strategy, res.status)
             t_errs[strategy].append(res.t_err)
     median = float(np.median(np.concatenate(errors)))
-    assert median < 1.0, median
+    print(f"{ckpt.path.name}: coordinates {median:.3f} m, t {({k: np.round(v, 3).tolist() for k, v in t_errs.items()})}")
+    assert median < ckpt.coord_m, median
     for strategy, errs in t_errs.items():
-        assert np.median(errs) < 4.0 and max(errs) < 8.0, (strategy, errs)
+        assert np.median(errs) < ckpt.t_median_m and max(errs) < ckpt.t_max_m, (strategy, errs)

@@ -324,7 +324,7 @@ def test_scene_coord_error_against_gt_depth(scene_dir, tmp_path):
 def test_heatmap_branch_gets_its_own_schedule_in_stage_two():
     from pixviz.train.schedule import heatmap_learning_rate, learning_rate
 
-    conf = dataclasses.replace(preset("cpu"), iters_3d=1000, iters_joint=500, lr=1e-3, warmup=50)
+    conf = dataclasses.replace(preset("cpu-own"), iters_3d=1000, iters_joint=500, lr=1e-3, warmup=50)
     # stage 1: the heatmap branch is frozen; its rate follows the global schedule
     assert heatmap_learning_rate(conf, 10) == learning_rate(conf, 10)
     # stage 2 starts from the global tail for the rest of the network ...

@@ -26,7 +26,7 @@ from pixviz.core.network import get_config
 TOP_K = 4096
 DETECTION_THRESHOLD = 0.05
 NMS_KERNEL = 5
-DEFAULT_HEIGHT = get_config("xfeat").input_height  # the xfeat preset's: its network's forward gives the features
+DEFAULT_HEIGHT = get_config("xfeat").input_height  # the xfeat network's: its forward gives the features
 
 
 @dataclass

@@ -116,16 +116,17 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     "paper": TrainConfig(config="paper", iters_3d=400_000, iters_joint=200_000, batch_size=1, lr=1e-4,
                          lr_schedule="constant", warmup=0, sim_patch=8, rep_max_px=1000.0, rep_soft_px=100.0,
                          grad_clip=0.0, checkpoint_every=5000),
-    # The most accurate recipe measured on a CPU (docs/mapping.md): the `cpu` network trained end to end (68 min with
-    # bf16 instructions), then frozen, and a coordinate head fitted from a pixel buffer (22 min). A 13-minute
-    # end-to-end start instead (26 min in all: docs/mapping.md, E3) gave worse features.
-    "cpu": TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4, mapping="buffer",
-                       head_iters=4000, head_eval_every=500),
-    # The fast one (docs/mapping.md): XFeat's pretrained CNN frozen (on the image and its half), both heads fitted on
-    # its features (4 buffer passes), no end-to-end training: a fifth of cpu's minutes on the default scene.
-    "xfeat": TrainConfig(config="cpu", backbone="xfeat", mapping="buffer", head_dilation=5, head_features="pyramid",
-                         head_iters=0, head_lr=8e-3, heat_iters=0),
-    # The same network trained end to end only: what `cpu` starts with (docs/training.md).
+    # The fastest accurate recipe on a CPU (docs/mapping.md): XFeat's pretrained CNN frozen (on the image and its
+    # half), both heads fitted on its features (4 buffer passes), no end-to-end training. More accurate than
+    # cpu-own on the default scene and on templeRing, at a fifth of its minutes.
+    "cpu": TrainConfig(config="cpu", backbone="xfeat", mapping="buffer", head_dilation=5, head_features="pyramid",
+                       head_iters=0, head_lr=8e-3, heat_iters=0),
+    # The own encoder's recipe (the `cpu` preset until XFeat's overtook it): the `cpu` network trained end to end (68
+    # min with bf16 instructions), then frozen, and a coordinate head fitted from a pixel buffer (22 min). A
+    # 13-minute end-to-end start instead (26 min in all: docs/mapping.md, E3) gave worse features.
+    "cpu-own": TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4, mapping="buffer",
+                           head_iters=4000, head_eval_every=500),
+    # The own network trained end to end only: what `cpu-own` starts with (docs/training.md).
     "cpu-end2end": TrainConfig(config="cpu", iters_3d=10000, iters_joint=6000, batch_size=4, lr=5e-4),
     # Tests: a few hundred iterations on tiny images.
     "tiny": TrainConfig(config="tiny", iters_3d=150, iters_joint=150, batch_size=4, lr=5e-4, warmup=10,
