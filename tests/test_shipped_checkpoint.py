@@ -91,8 +91,8 @@ def rendered_views():
 def test_shipped_checkpoint_localizes_its_test_views(rendered_views, ckpt):
     """On the default scene's test views, the shipped network's scene coordinates on the facades are within its
     measured bound of GT (scene extent 85 m), and dense and PixSelect PnP each recover the GT pose to within theirs
-    (measured at the PnP defaults: the `cpu` preset's pooled median 0.33 m, dense and pixselect medians 0.41 and
-    0.40 m, worst view 2.1 m; `cpu-own`'s 0.56 m, 0.98 and 1.44 m, worst 2.7 m). The `cpu` bounds fail on
+    (measured at the PnP defaults: the `cpu` preset's pooled median 0.39 m, dense and pixselect medians 0.69 and
+    0.44 m, worst view 1.9 m; `cpu-own`'s 0.56 m, 0.98 and 1.44 m, worst 2.7 m). The `cpu` bounds fail on
     `cpu-own`'s network."""
     from pixviz.core.inference import predict
     from pixviz.core.result import QueryGT

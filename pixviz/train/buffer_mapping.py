@@ -41,9 +41,9 @@ _logger = logging.getLogger(__name__)
 
 
 # `head_iters 0` / `heat_iters 0`: (passes over the buffer's rows or the cached views, fewest steps, most steps); the
-# steps measured: head 4000 / heatmap 1500 on the default scene's 1.2 M rows and 600 views, 1500 / 600 on templeRing's
-# 0.14 M rows and 72 views (docs/mapping.md).
-HEAD_STEPS = (16, 1500, 4000)
+# steps measured: head 3000 / heatmap 1500 on the default scene's 2.3 M rows and 600 views (4000 head steps: no better
+# pixselect, 4 more minutes: B27 vs B30), 1500 / 600 on templeRing's 0.27 M rows and 72 views (docs/mapping.md).
+HEAD_STEPS = (16, 1500, 3000)
 HEAT_STEPS = (20, 600, 1500)
 
 
