@@ -38,6 +38,31 @@ def test_nms_plateau_keeps_one():
     assert nms_maxima(heat, 2).sum() == 1
 
 
+def _nms_by_raster_loop(heat, radius):
+    """The rule written plainly: a cell is kept when it is the maximum of its window, above 0, and no cell kept
+    before it in raster order within its window has its value."""
+    h, w = heat.shape
+    kept = np.zeros((h, w), bool)
+    for y in range(h):
+        for x in range(w):
+            y0, y1, x0, x1 = max(0, y - radius), y + radius + 1, max(0, x - radius), x + radius + 1
+            win = heat[y0:y1, x0:x1]
+            if heat[y, x] > 0 and heat[y, x] == win.max() and not (kept[y0:y1, x0:x1] & (win == heat[y, x])).any():
+                kept[y, x] = True
+    return kept
+
+
+@pytest.mark.parametrize("levels", [0, 2, 4])
+def test_nms_equals_the_plain_rule_on_plateaus(levels):
+    rng = np.random.default_rng(levels)
+    for _ in range(20):
+        heat = rng.random(tuple(rng.integers(4, 30, 2))).astype(np.float32)
+        if levels:  # few values: plateaus of every shape, touching and apart
+            heat = np.round(heat * levels) / levels
+        for radius in (1, 2, 3):
+            np.testing.assert_array_equal(nms_maxima(heat, radius), _nms_by_raster_loop(heat, radius))
+
+
 def test_pixselect_threshold_and_cap():
     heat = blobs()
     idx = select(heat, SelectConfig(strategy="pixselect", threshold=0.7, nms=2, max_kps=10))

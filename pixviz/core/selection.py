@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
-from scipy.ndimage import maximum_filter
+from scipy.ndimage import maximum_filter, uniform_filter
 
 from pixviz.core.guided import AUTO_FACTOR
 from pixviz.core.strategies import (
@@ -139,21 +139,21 @@ def nms_maxima(heatmap_hw: np.ndarray, radius: int) -> np.ndarray:
     heat = np.nan_to_num(np.asarray(heatmap_hw, dtype=np.float32), nan=-1.0)
     if radius <= 0:
         return heat > 0
-    window = maximum_filter(heat, size=2 * radius + 1, mode="constant", cval=-np.inf)
+    size = 2 * radius + 1
+    window = maximum_filter(heat, size=size, mode="constant", cval=-np.inf)
     mask = (heat == window) & (heat > 0)
-    # Plateaus (equal neighbours) would all survive: keep the first cell of each in raster order.
-    if mask.sum() > 1:
-        ys, xs = np.nonzero(mask)
-        keep = np.ones(len(ys), bool)
+    # Plateaus (equal neighbours) would all survive: keep the first cell of each in raster order. Only maxima with
+    # another maximum in their window (always of their value) can be dropped, so the loop visits those alone.
+    tied = mask & (uniform_filter(mask.astype(np.float32), size=size, mode="constant") * size**2 > 1.5)
+    if tied.any():
+        ys, xs = np.nonzero(tied)
         occupied = np.zeros_like(mask)
-        for k, (y, x) in enumerate(zip(ys, xs)):
+        for y, x in zip(ys, xs):
             y0, y1, x0, x1 = max(0, y - radius), y + radius + 1, max(0, x - radius), x + radius + 1
-            if occupied[y0:y1, x0:x1].any() and (heat[y0:y1, x0:x1][occupied[y0:y1, x0:x1]] == heat[y, x]).any():
-                keep[k] = False
+            if occupied[y0:y1, x0:x1].any():
+                mask[y, x] = False
             else:
                 occupied[y, x] = True
-        mask = np.zeros_like(mask)
-        mask[ys[keep], xs[keep]] = True
     return mask
 
 
