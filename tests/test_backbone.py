@@ -47,9 +47,12 @@ def test_the_backbone_loads_from_the_wheel_with_weights_only(monkeypatch):
     assert calls == [True]
     assert backbones.xfeat_weights_path().parent.name == "weights"
     assert not any(p.requires_grad for p in net.parameters()) and not net.training
-    out = backbones.XFeatBackbone()(torch.rand(1, 3, 100, 150))  # padded to 128 x 160 inside, cropped back
+    backbone, image = backbones.XFeatBackbone(), torch.rand(1, 3, 100, 150)
+    out = backbone(image)  # padded to 128 x 160 inside, cropped back
     assert out["desc_B64hw"].shape == (1, 64, 13, 19) and out["reliability_B1hw"].shape == (1, 1, 13, 19)
     assert torch.allclose(out["desc_B64hw"].norm(dim=1), torch.ones(1, 13, 19), atol=1e-4)
+    trunk = backbone(image, heads=False)  # the pyramid's path: XFeat without its heads, the same features
+    assert set(trunk) == {"feats_B64hw", "desc_B64hw"} and torch.equal(trunk["feats_B64hw"], out["feats_B64hw"])
     assert len(backbones.fingerprint("xfeat")) == 16 and backbones.fingerprint("own") == ""
 
 

@@ -431,7 +431,7 @@ class PixSelectNet(nn.Module):
                 for f in _XFEAT_PYRAMID:
                     small = F.interpolate(image_B3HW, scale_factor=f, mode="bilinear", align_corners=False,
                                           antialias=True)
-                    maps.append(F.interpolate(self.backbone(small)["desc_B64hw"], size=desc.shape[-2:],
+                    maps.append(F.interpolate(self.backbone(small, heads=False)["desc_B64hw"], size=desc.shape[-2:],
                                               mode="bilinear", align_corners=False))
                 desc = torch.cat(maps, dim=1)
             return desc, feats
