@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pixviz.core.checkpoint import load_checkpoint
+from pixviz.core.checkpoint import load_checkpoint, read_checkpoint
 from pixviz.core.localizer import localize_prediction
 from pixviz.core.pnp import PnPConfig
 from pixviz.core.selection import SelectConfig
@@ -47,8 +47,21 @@ def default_scene_without_rendering() -> Scene:
                  sorted(n for n, _, s in items if s == "test"))
 
 
+@pytest.mark.skipif(not SHIPPED["default"].is_file(), reason=f"no {SHIPPED['default']}")
 def test_the_demo_loads_the_cpu_presets_checkpoint():
-    assert SHIPPED["default"].name == "pixselect_default_cpu.pt" and SHIPPED_CKPTS[0].path == SHIPPED["default"]
+    """The demo's checkpoint was made by the `cpu` preset as it is now (its step count the preset's automatic one,
+    and the probes that drew docs/mapping_curve.png aside): red when the preset changes and it is not re-made."""
+    import dataclasses
+
+    from pixviz.runs.defaults import TRAIN_CONFIG
+    from pixviz.train.buffer_mapping import HEAD_STEPS
+    from pixviz.train.presets import preset
+
+    made_with = read_checkpoint(SHIPPED["default"])["train_config"]
+    assert TRAIN_CONFIG["default"] == "cpu"
+    differ = {k for k, v in dataclasses.asdict(preset("cpu")).items() if made_with.get(k) != v}
+    assert differ <= {"head_iters", "head_eval_every"}, differ
+    assert made_with["head_iters"] == HEAD_STEPS[2]  # the default scene's buffer asks for more steps than the cap
 
 
 @pytest.mark.parametrize("ckpt", CKPTS)
