@@ -158,3 +158,16 @@ def test_hd_queries_renders_the_test_views_again_at_another_size(tiny_scene, tmp
     assert (q.width, q.height) == (2 * cam.width, 2 * cam.height) and np.isclose(q.focal_length_x, 2 * cam.focal_length_x)
     assert np.asarray(Image.open(big / "images" / hd.test_names[0])).shape[:2] == (2 * cam.height, 2 * cam.width)
     assert hd.fingerprint() == scene.fingerprint() and hd.camera(hd.train_names[0]).width == cam.width
+
+
+def test_error_anatomy_on_oracle_outputs(wall, oracle):
+    # Measured: pixselect 0.0125 m, both oracles 0.0098; 90% facade (0.023 m), 6% sky (no depth), 4% car; along the
+    # ray 0.008, across 0.020 m, reprojected 0.54 px from the cells (GT + 1 cm noise at 6 m, focal 250 px).
+    stats = _example("error_anatomy").error_anatomy(wall, oracle, wall.test_names)
+    t = {k: float(np.median(v)) for k, v in stats["t_err"].items()}
+    assert list(t) == ["pixselect", "oracle", "oracle in top 1000"] and all(len(v) == 4 for v in stats["t_err"].values())
+    assert t["pixselect"] < 0.05 and t["oracle"] <= t["pixselect"] + 1e-3, t
+    shares = {k: s for k, (s, _) in stats["classes"].items()}
+    assert abs(sum(shares.values()) - 1) < 1e-9 and set(shares) == {"sky", "facade", "car"}, shares
+    assert stats["classes"]["facade"][1] < 0.05, stats["classes"]  # GT + 1 cm where the heatmap is high
+    assert 0 < stats["along"] < 0.03 and 0 < stats["across"] < 0.03 and stats["offset_px"] < 2, stats
