@@ -56,12 +56,13 @@ class SelectConfig:
     # guided: keypoints with heatmap >= guided_threshold, at most guided_max_kps, each matched to the map's points
     # within guided_radius (scene units; 0: automatic, AUTO_FACTOR x the prior's median error on the map's train
     # observations) of its predicted coordinate, ratio test guided_ratio, against one mean descriptor per point
-    # (guided_descriptors "mean") or every observation's ("all"). The radius sweep: docs/guided.md.
-    guided_threshold: float = 0.5
+    # (guided_descriptors "mean") or every observation's ("all"). The radius sweep, and the threshold and ratio
+    # sweep on the XFeat checkpoint: docs/guided.md.
+    guided_threshold: float = 0.2
     guided_max_kps: int = 1000
     guided_radius: float = field(default=0.0, metadata={"help": f"scene units; 0: automatic ({AUTO_FACTOR:g}x the prior's median "
                                                                 "error on the map's train images)"})
-    guided_ratio: float = 0.8
+    guided_ratio: float = 0.85
     guided_candidates: int = field(default=0, metadata={
         "help": "guided: at most this many candidate points per keypoint, the nearest to its predicted coordinate "
                 "(0: every point within the radius)"})
