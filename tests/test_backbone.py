@@ -139,9 +139,9 @@ def test_automatic_step_counts_follow_the_buffer_within_bounds():
     from pixviz.train.buffer_mapping import HEAD_STEPS, HEAT_STEPS, auto_steps
 
     # The sizes measured (the default scene, templeRing): the steps those runs used.
-    assert auto_steps(2_296_969, 4096, HEAD_STEPS) == 3000 and auto_steps(136_538, 4096, HEAD_STEPS) == 1500
+    assert auto_steps(2_296_969, 2048, HEAD_STEPS) == 6000 and auto_steps(136_538, 2048, HEAD_STEPS) == 3000
     assert auto_steps(600, 8, HEAT_STEPS) == 1500 and auto_steps(72, 8, HEAT_STEPS) == 600
-    assert auto_steps(500_000, 4096, HEAD_STEPS) == round(16 * 500_000 / 4096)  # between the bounds: 16 passes
+    assert auto_steps(500_000, 2048, HEAD_STEPS) == round(16 * 500_000 / 2048)  # between the bounds: 16 passes
     assert preset("cpu").head_iters == 0 and preset("cpu").heat_iters == 0
 
 

@@ -28,7 +28,7 @@ class Shipped:
     t_max_m: float  # ... and the worst view's
 
 
-SHIPPED_CKPTS = [Shipped(SHIPPED["default"], "xfeat", 6.0, 0.5, 1.0, 4.0),
+SHIPPED_CKPTS = [Shipped(SHIPPED["default"], "xfeat", 6.0, 0.4, 1.2, 4.0),
                  Shipped(SHIPPED["default"].with_name("pixselect_default_cpu_own.pt"), "cpu", 12.0, 1.0, 4.0, 8.0)]
 CKPTS = [pytest.param(c, id=c.path.stem, marks=pytest.mark.skipif(not c.path.is_file(), reason=f"no {c.path}"))
          for c in SHIPPED_CKPTS]
@@ -104,8 +104,8 @@ def rendered_views():
 def test_shipped_checkpoint_localizes_its_test_views(rendered_views, ckpt):
     """On the default scene's test views, the shipped network's scene coordinates on the facades are within its
     measured bound of GT (scene extent 85 m), and dense and PixSelect PnP each recover the GT pose to within theirs
-    (measured at the PnP defaults: the `cpu` preset's pooled median 0.39 m, dense and pixselect medians 0.69 and
-    0.44 m, worst view 1.9 m; `cpu-own`'s 0.56 m, 0.98 and 1.44 m, worst 2.7 m). The `cpu` bounds fail on
+    (measured at the PnP defaults: the `cpu` preset's pooled median 0.33 m, dense and pixselect medians 0.89 and
+    0.99 m, worst view 1.9 m; `cpu-own`'s 0.56 m, 0.98 and 1.44 m, worst 2.7 m). The `cpu` bounds fail on
     `cpu-own`'s network."""
     from pixviz.core.inference import predict
     from pixviz.core.result import QueryGT

@@ -40,10 +40,11 @@ from pixviz.util.errors import PixvizError
 _logger = logging.getLogger(__name__)
 
 
-# `head_iters 0` / `heat_iters 0`: (passes over the buffer's rows or the cached views, fewest steps, most steps); the
-# steps measured: head 3000 / heatmap 1500 on the default scene's 2.3 M rows and 600 views (4000 head steps: no better
-# pixselect, 4 more minutes: B27 vs B30), 1500 / 600 on templeRing's 0.27 M rows and 72 views (docs/mapping.md).
-HEAD_STEPS = (16, 1500, 3000)
+# `head_iters 0` / `heat_iters 0`: (passes over the buffer's rows or the cached views, fewest steps, most steps), for
+# the `cpu` preset's batches (2048 rows, 8 views); the steps measured: head 6000 / heatmap 1500 on the default scene's
+# 2.3 M rows and 600 views (batches of 4096 in half the steps: test coordinates 0.35 against 0.30 m, B30 vs B36), 3000
+# / 600 on templeRing's 0.27 M rows and 72 views (docs/mapping.md).
+HEAD_STEPS = (16, 3000, 6000)
 HEAT_STEPS = (20, 600, 1500)
 
 

@@ -120,7 +120,7 @@ TRAIN_PRESETS: dict[str, TrainConfig] = {
     # half), both heads fitted on its features (4 buffer passes), no end-to-end training. More accurate than
     # cpu-own on the default scene and on templeRing, at a fifth of its minutes.
     "cpu": TrainConfig(config="cpu", backbone="xfeat", mapping="buffer", head_dilation=5, head_features="pyramid",
-                       head_iters=0, head_lr=8e-3, heat_iters=0),
+                       head_iters=0, head_batch=2048, head_lr=8e-3, heat_iters=0),
     # The own encoder's recipe (the `cpu` preset until XFeat's overtook it): the `cpu` network trained end to end (68
     # min with bf16 instructions), then frozen, and a coordinate head fitted from a pixel buffer (22 min). A
     # 13-minute end-to-end start instead (26 min in all: docs/mapping.md, E3) gave worse features.
