@@ -142,6 +142,7 @@ def test_automatic_step_counts_follow_the_buffer_within_bounds():
     assert auto_steps(2_296_969, 2048, HEAD_STEPS) == 6000 and auto_steps(136_538, 2048, HEAD_STEPS) == 3000
     assert auto_steps(600, 8, HEAT_STEPS) == 1500 and auto_steps(72, 8, HEAT_STEPS) == 600
     assert auto_steps(500_000, 2048, HEAD_STEPS) == round(16 * 500_000 / 2048)  # between the bounds: 16 passes
+    assert auto_steps(2_296_969, 4096, HEAD_STEPS) == 3000  # another batch, the same samples (B30's steps)
     assert preset("cpu").head_iters == 0 and preset("cpu").heat_iters == 0
 
 

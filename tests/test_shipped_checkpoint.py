@@ -61,7 +61,8 @@ def test_the_demo_loads_the_cpu_presets_checkpoint():
     assert TRAIN_CONFIG["default"] == "cpu"
     differ = {k for k, v in dataclasses.asdict(preset("cpu")).items() if made_with.get(k) != v}
     assert differ <= {"head_iters", "head_eval_every"}, differ
-    assert made_with["head_iters"] == HEAD_STEPS[2]  # the default scene's buffer asks for more steps than the cap
+    # the default scene's buffer asks for more samples than the cap
+    assert made_with["head_iters"] == HEAD_STEPS[2] // made_with["head_batch"]
 
 
 @pytest.mark.parametrize("ckpt", CKPTS)

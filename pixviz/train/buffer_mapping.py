@@ -40,18 +40,19 @@ from pixviz.util.errors import PixvizError
 _logger = logging.getLogger(__name__)
 
 
-# `head_iters 0` / `heat_iters 0`: (passes over the buffer's rows or the cached views, fewest steps, most steps), for
-# the `cpu` preset's batches (2048 rows, 8 views); the steps measured: head 6000 / heatmap 1500 on the default scene's
-# 2.3 M rows and 600 views (batches of 4096 in half the steps: test coordinates 0.35 against 0.30 m, B30 vs B36), 3000
-# / 600 on templeRing's 0.27 M rows and 72 views (docs/mapping.md).
-HEAD_STEPS = (16, 3000, 6000)
-HEAT_STEPS = (20, 600, 1500)
+# `head_iters 0` / `heat_iters 0`: (passes over the buffer's rows or the cached views, fewest samples, most samples),
+# so that the batch size alone does not change the samples. At the `cpu` preset's batches (2048 rows, 8 views) the
+# steps measured: head 6000 / heatmap 1500 on the default scene's 2.3 M rows and 600 views (batches of 4096, half the
+# steps: test coordinates 0.35 against 0.30 m, B30 vs B36), 3000 / 600 on templeRing's 0.27 M rows and 72 views
+# (docs/mapping.md).
+HEAD_STEPS = (16, 3000 * 2048, 6000 * 2048)
+HEAT_STEPS = (20, 600 * 8, 1500 * 8)
 
 
 def auto_steps(items: int, batch: int, rule: tuple[float, int, int]) -> int:
-    """Steps for ``rule[0]`` passes over ``items`` in batches of ``batch``, within ``[rule[1], rule[2]]``."""
+    """Steps for ``rule[0]`` passes over ``items`` in batches of ``batch``, the samples within ``[rule[1], rule[2]]``."""
     epochs, lo, hi = rule
-    return int(min(max(round(epochs * items / max(batch, 1)), lo), hi))
+    return max(1, round(min(max(epochs * items, lo), hi) / max(batch, 1)))
 
 
 def _heads(conf: TrainConfig, net: NetConfig) -> NetConfig:
