@@ -9,7 +9,7 @@ import torch
 
 from pixviz.core import backbone as backbones
 from pixviz.core.checkpoint import load_checkpoint, read_checkpoint
-from pixviz.core.inference import predict
+from pixviz.core.inference import predict, prepare_image
 from pixviz.core.network import CONFIGS, PixSelectNet
 from pixviz.core.prediction import Prediction
 from pixviz.core.selection import SelectConfig, select
@@ -51,8 +51,12 @@ def test_the_backbone_loads_from_the_wheel_with_weights_only(monkeypatch):
     out = backbone(image)  # padded to 128 x 160 inside, cropped back
     assert out["desc_B64hw"].shape == (1, 64, 13, 19) and out["reliability_B1hw"].shape == (1, 1, 13, 19)
     assert torch.allclose(out["desc_B64hw"].norm(dim=1), torch.ones(1, 13, 19), atol=1e-4)
-    trunk = backbone(image, heads=False)  # the pyramid's path: XFeat without its heads, the same features
-    assert set(trunk) == {"feats_B64hw", "desc_B64hw"} and torch.equal(trunk["feats_B64hw"], out["feats_B64hw"])
+    trunk = backbone(image, heads=False)  # the pyramid's and a query's path: XFeat without its heads at first
+    assert set(trunk) == {"feats_B64hw", "desc_B64hw", "gray_B1HW"} and trunk["gray_B1HW"].shape == (1, 1, 104, 152)
+    assert torch.equal(trunk["feats_B64hw"], out["feats_B64hw"])
+    later = backbone.heads(trunk)  # the heads run afterwards on the cropped maps give the full forward's values
+    for k in ("keypoints_B65hw", "reliability_B1hw"):
+        assert later[k].shape == out[k].shape and torch.allclose(later[k], out[k], atol=1e-5), k
     assert len(backbones.fingerprint("xfeat")) == 16 and backbones.fingerprint("own") == ""
 
 
@@ -101,8 +105,14 @@ def test_predictions_carry_xfeat_reliability_and_xfeat_rel_selects_on_it(mapped,
     out, _ = mapped
     model, _ = load_checkpoint(out)
     scene = load_scene(tiny_scene)
-    pred = predict(model, scene.load_rgb(scene.test_names[0]))
+    rgb = scene.load_rgb(scene.test_names[0])
+    pred = predict(model, rgb)
+    assert pred._backbone_fn is not None  # XFeat's own heads wait until a strategy reads their maps
     assert pred.reliability_hw is not None and pred.reliability_hw.shape == pred.heatmap_hw.shape
+    assert pred._backbone_fn is None and pred.backbone_maps.keypoints_165hw.shape[-2:] == pred.heatmap_hw.shape
+    with torch.inference_mode():  # the values of XFeat's full forward on the network's input
+        full = model.backbone(prepare_image(rgb, model.conf).tensor().unsqueeze(0))
+    assert np.allclose(pred.reliability_hw, full["reliability_B1hw"][0, 0].numpy(), atol=1e-5)
     # xfeat_rel ranks by the map it is given (the reliability), not by a threshold: top K of the NMS maxima.
     rel = np.zeros((6, 8), np.float32)
     rel[1, 1], rel[4, 6], rel[2, 4] = 0.3, 0.2, 0.1

@@ -61,7 +61,7 @@ def _position_encoding_model(scene, patch):
     model = build_model(get_config("tiny").replace(head_width=8, head_patch=patch))
     stride = model.conf.output_stride
 
-    def coord_features(image_B3HW):
+    def coord_features(image_B3HW, **_):
         return F.avg_pool2d(image_B3HW[:, :2], stride), {}
 
     model.coord_features = coord_features

@@ -115,18 +115,16 @@ def predict(model: PixSelectNet, rgb_HW3_uint8: np.ndarray, *, device: str | tor
     if next(model.parameters()).device != dev:
         model.to(dev)
     prep = prepare_image(rgb_HW3_uint8, model.conf)
-    reliability_hw, backbone_maps = None, None
+    backbone_fn = None
     with torch.inference_mode():
         t0 = time.perf_counter()
         image_13HW = prep.tensor().unsqueeze(0).to(dev)
         if model.coord_head is not None and lazy:
-            hidden_1Chw, feats = model.coord_features(image_13HW)
+            hidden_1Chw, feats = model.coord_features(image_13HW, backbone_heads=False)
             h, w = hidden_1Chw.shape[-2:]
             heatmap_hw = model.heatmap(feats, h, w)[0, 0].float().cpu().numpy()
-            if "reliability_B1hw" in feats:
-                reliability_hw = feats["reliability_B1hw"][0, 0].float().cpu().numpy()
-                backbone_maps = XFeatMaps.from_backbone({k: v.cpu() for k, v in feats.items()}, prep.scale_xy,
-                                                        prep.size)
+            if model.backbone is not None:
+                backbone_fn = _backbone_heads(model, feats, prep)
             coords_hw3 = None
             coords_fn = _head_at_cells(model, hidden_1Chw)
         else:
@@ -138,7 +136,20 @@ def predict(model: PixSelectNet, rgb_HW3_uint8: np.ndarray, *, device: str | tor
     h, w = heatmap_hw.shape
     uv_hw2 = cell_centers(h, w, model.conf.output_stride, prep.scale_xy)
     return Prediction(np.ascontiguousarray(heatmap_hw, dtype=np.float32), coords_hw3, uv_hw2, network_ms,
-                      coords_fn=coords_fn, reliability_hw=reliability_hw, backbone_maps=backbone_maps)
+                      coords_fn=coords_fn, backbone_fn=backbone_fn)
+
+
+def _backbone_heads(model: PixSelectNet, feats: dict[str, torch.Tensor], prep: PreparedImage):
+    """A function giving the pretrained backbone's reliability map and its :class:`XFeatMaps` from the forward's
+    features, running the backbone's own heads then (the strategies that read neither never pay for them)."""
+
+    def run() -> tuple[np.ndarray, XFeatMaps]:
+        with torch.inference_mode():
+            out = {**feats, **model.backbone.heads(feats)}
+        reliability_hw = out["reliability_B1hw"][0, 0].float().cpu().numpy()
+        return reliability_hw, XFeatMaps.from_backbone({k: v.cpu() for k, v in out.items()}, prep.scale_xy, prep.size)
+
+    return run
 
 
 def _head_at_cells(model: PixSelectNet, hidden_1Chw: torch.Tensor):

@@ -417,14 +417,16 @@ class PixSelectNet(nn.Module):
             return torch.sigmoid(self.heat_head(feats["feats_B64hw"])[..., :h, :w])
         return torch.sigmoid(self.heatmap_branch(feats)[..., :h, :w])
 
-    def coord_features(self, image_B3HW: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+    def coord_features(self, image_B3HW: torch.Tensor, *, backbone_heads: bool = True
+                       ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """The coordinate branch's last hidden layer ``(B, C, h, w)`` (what :class:`CoordHead` reads), and the
-        encoder's features (for the heatmap branch)."""
+        encoder's features (for the heatmap branch). ``backbone_heads=False``: a pretrained backbone's own heads
+        are left for its ``heads`` method (see :meth:`XFeatBackbone.forward`)."""
         H, W = image_B3HW.shape[-2:]
         s = self.conf.output_stride
         h, w = -(-H // s), -(-W // s)
         if self.backbone is not None:
-            feats = self.backbone(image_B3HW)
+            feats = self.backbone(image_B3HW, heads=backbone_heads)
             desc = feats["desc_B64hw"]
             if self.conf.head_features == "pyramid":  # XFeat on smaller copies too: more context per cell
                 maps = [desc]

@@ -8,6 +8,7 @@ from collections.abc import Callable
 import numpy as np
 
 CoordsFn = Callable[[np.ndarray], np.ndarray]  # flat cell indices (N,) -> scene coordinates (N, 3) float32
+BackboneFn = Callable[[], tuple[np.ndarray, object]]  # -> (reliability_hw, backbone_maps), computed on first read
 
 
 class Prediction:
@@ -23,11 +24,14 @@ class Prediction:
         reliability_hw: A pretrained backbone's own reliability map (XFeat's), None for the own encoder.
         backbone_maps: The xfeat backbone's maps (a :class:`pixviz.core.backbone.XFeatMaps`, at the network's input
             size), from which XFeat's keypoints and descriptors come without another forward; None otherwise.
+            Both can be lazy as the coordinates are: ``backbone_fn`` runs the backbone's own heads when either is
+            first read (most strategies never read them), its time added to ``network_ms``.
     """
 
     def __init__(self, heatmap_hw: np.ndarray, coords_hw3: np.ndarray | None, uv_hw2: np.ndarray,
                  network_ms: float = 0.0, *, coords_fn: CoordsFn | None = None,
-                 reliability_hw: np.ndarray | None = None, backbone_maps: object | None = None) -> None:
+                 reliability_hw: np.ndarray | None = None, backbone_maps: object | None = None,
+                 backbone_fn: BackboneFn | None = None) -> None:
         if coords_hw3 is None and coords_fn is None:
             raise ValueError("a Prediction needs coords_hw3 or coords_fn")
         self.heatmap_hw = heatmap_hw
@@ -35,8 +39,9 @@ class Prediction:
         self.uv_hw2 = uv_hw2
         self.network_ms = network_ms
         self.coords_fn = coords_fn
-        self.reliability_hw = reliability_hw
-        self.backbone_maps = backbone_maps
+        self._reliability_hw = reliability_hw
+        self._backbone_maps = backbone_maps
+        self._backbone_fn = backbone_fn
 
     @property
     def coords_hw3(self) -> np.ndarray:
@@ -46,6 +51,23 @@ class Prediction:
             self._coords_hw3 = np.asarray(self.coords_fn(np.arange(h * w)), dtype=np.float32).reshape(h, w, 3)
             self.network_ms += (time.perf_counter() - t0) * 1e3
         return self._coords_hw3
+
+    def _run_backbone_fn(self) -> None:
+        if self._backbone_fn is not None:
+            t0 = time.perf_counter()
+            self._reliability_hw, self._backbone_maps = self._backbone_fn()
+            self._backbone_fn = None
+            self.network_ms += (time.perf_counter() - t0) * 1e3
+
+    @property
+    def reliability_hw(self) -> np.ndarray | None:
+        self._run_backbone_fn()
+        return self._reliability_hw
+
+    @property
+    def backbone_maps(self) -> object | None:
+        self._run_backbone_fn()
+        return self._backbone_maps
 
     @property
     def coords_dense(self) -> bool:

@@ -118,7 +118,7 @@ def build_buffer(model: PixSelectNet, data: TrainingSet, scene: Scene, *, passes
                     uv_cells = _random_cells(rng, s.A_33, (W, H), stride, cells)
                     uv = np.concatenate([s.uv_N2, uv_cells])
                     image = torch.from_numpy(s.rgb_hw3).permute(2, 0, 1)[None].to(device)
-                    hidden, _ = model.coord_features(image)
+                    hidden, _ = model.coord_features(image, backbone_heads=False)
                     uv_t = torch.from_numpy(uv.astype(np.float32))[None].to(device)
                     f = patch_at(hidden, uv_t, stride, patch, model.conf.head_dilation)[0]
                     # The pixel in the original image, then its undistorted ray in the original camera.
