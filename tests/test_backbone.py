@@ -10,7 +10,7 @@ import torch
 from pixviz.core import backbone as backbones
 from pixviz.core.checkpoint import load_checkpoint, read_checkpoint
 from pixviz.core.inference import predict, prepare_image
-from pixviz.core.network import CONFIGS, PixSelectNet
+from pixviz.core.network import CONFIGS, CoordHead, PixSelectNet
 from pixviz.core.prediction import Prediction
 from pixviz.core.selection import SelectConfig, select
 from pixviz.data.scene import load_scene
@@ -149,10 +149,14 @@ def test_automatic_step_counts_follow_the_buffer_within_bounds():
     from pixviz.train.buffer_mapping import HEAD_STEPS, HEAT_STEPS, auto_steps
 
     # The sizes measured (the default scene, templeRing): the steps those runs used.
-    assert auto_steps(2_296_969, 2048, HEAD_STEPS) == 6000 and auto_steps(136_538, 2048, HEAD_STEPS) == 3000
+    cost = CoordHead(1152, 512, 3).macs_per_row  # the cpu preset's head
+    assert cost == 1152 * 512 + 2 * 512 * 512 + 512 * 3
+    assert auto_steps(2_296_969, 2048, HEAD_STEPS, cost) == 6000 and auto_steps(136_538, 2048, HEAD_STEPS, cost) == 3000
     assert auto_steps(600, 8, HEAT_STEPS) == 1500 and auto_steps(72, 8, HEAT_STEPS) == 600
-    assert auto_steps(500_000, 2048, HEAD_STEPS) == round(16 * 500_000 / 2048)  # between the bounds: 16 passes
-    assert auto_steps(2_296_969, 4096, HEAD_STEPS) == 3000  # another batch, the same samples (B30's steps)
+    assert auto_steps(500_000, 2048, HEAD_STEPS, cost) == round(16 * 500_000 / 2048)  # between the bounds: 16 passes
+    assert auto_steps(2_296_969, 4096, HEAD_STEPS, cost) == 3000  # another batch, the same samples (B30's steps)
+    # Another head: the same work, so the same minutes (H2's and B40's 512 x 4 head: 4860 steps, docs/mapping.md).
+    assert auto_steps(2_296_969, 2048, HEAD_STEPS, CoordHead(1152, 512, 4).macs_per_row) == 4858
     assert preset("cpu").head_iters == 0 and preset("cpu").heat_iters == 0
 
 

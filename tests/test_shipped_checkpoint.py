@@ -61,8 +61,9 @@ def test_the_demo_loads_the_cpu_presets_checkpoint():
     assert TRAIN_CONFIG["default"] == "cpu"
     differ = {k for k, v in dataclasses.asdict(preset("cpu")).items() if made_with.get(k) != v}
     assert differ <= {"head_iters", "head_eval_every"}, differ
-    # the default scene's buffer asks for more samples than the cap
-    assert made_with["head_iters"] == HEAD_STEPS[2] // made_with["head_batch"]
+    # the default scene's buffer asks for more work than the cap
+    cost = load_checkpoint(SHIPPED["default"])[0].coord_head.macs_per_row
+    assert made_with["head_iters"] == round(HEAD_STEPS[2] / (made_with["head_batch"] * cost))
 
 
 @pytest.mark.parametrize("ckpt", CKPTS)

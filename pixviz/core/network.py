@@ -283,6 +283,11 @@ class CoordHead(nn.Module):
             self.register_buffer("in_mean", torch.zeros(in_dim))
             self.register_buffer("in_std", torch.ones(in_dim))
 
+    @property
+    def macs_per_row(self) -> int:
+        """Multiply-adds of one row through the head: what a training step costs per row on a CPU."""
+        return sum(m.in_features * m.out_features for m in self.modules() if isinstance(m, nn.Linear))
+
     def forward(self, feat_ND: torch.Tensor) -> torch.Tensor:
         with torch.autocast(feat_ND.device.type, enabled=False):
             x = feat_ND.float()

@@ -40,19 +40,22 @@ from pixviz.util.errors import PixvizError
 _logger = logging.getLogger(__name__)
 
 
-# `head_iters 0` / `heat_iters 0`: (passes over the buffer's rows or the cached views, fewest samples, most samples),
-# so that the batch size alone does not change the samples. At the `cpu` preset's batches (2048 rows, 8 views) the
-# steps measured: head 6000 / heatmap 1500 on the default scene's 2.3 M rows and 600 views (batches of 4096, half the
-# steps: test coordinates 0.35 against 0.30 m, B30 vs B36), 3000 / 600 on templeRing's 0.27 M rows and 72 views
-# (docs/mapping.md).
-HEAD_STEPS = (16, 3000 * 2048, 6000 * 2048)
+# `head_iters 0` / `heat_iters 0`: (passes over the buffer's rows or the cached views, least work, most work), the work
+# counted in samples times their cost (`auto_steps`), so that neither the batch nor the head's shape alone changes the
+# minutes. The head's cost is its multiply-adds per row (a step's time on a CPU is proportional to them:
+# docs/mapping.md, H1-H3); the bounds are the `cpu` preset's head (512 x 3 on 1152 inputs) in 3000-6000 steps of
+# 2048 rows: 6000 on the default scene's 2.3 M rows (B36), 3000 on templeRing's 0.27 M (B38); the heatmap's 1500 /
+# 600 steps of 8 views there (docs/mapping.md).
+_PRESET_HEAD_MACS = 1152 * 512 + 2 * 512 * 512 + 512 * 3
+HEAD_STEPS = (16, 3000 * 2048 * _PRESET_HEAD_MACS, 6000 * 2048 * _PRESET_HEAD_MACS)
 HEAT_STEPS = (20, 600 * 8, 1500 * 8)
 
 
-def auto_steps(items: int, batch: int, rule: tuple[float, int, int]) -> int:
-    """Steps for ``rule[0]`` passes over ``items`` in batches of ``batch``, the samples within ``[rule[1], rule[2]]``."""
+def auto_steps(items: int, batch: int, rule: tuple[float, int, int], cost: int = 1) -> int:
+    """Steps for ``rule[0]`` passes over ``items`` in batches of ``batch``, the work (samples x ``cost``) within
+    ``[rule[1], rule[2]]``."""
     epochs, lo, hi = rule
-    return max(1, round(min(max(epochs * items, lo), hi) / max(batch, 1)))
+    return max(1, round(min(max(epochs * items * cost, lo), hi) / (max(batch, 1) * cost)))
 
 
 def _heads(conf: TrainConfig, net: NetConfig) -> NetConfig:
@@ -150,7 +153,8 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
           f"{buf.nbytes / 1e9:.2f} GB) in {buffer_min:.1f} min", file=sys.stderr)
     head_fit = conf.head_fit()
     if not head_fit.iters:
-        head_fit = dataclasses.replace(head_fit, iters=auto_steps(len(buf), head_fit.batch, HEAD_STEPS))
+        steps = auto_steps(len(buf), head_fit.batch, HEAD_STEPS, model.coord_head.macs_per_row)
+        head_fit = dataclasses.replace(head_fit, iters=steps)
     t1 = time.perf_counter()
     on_log = None
     if conf.head_eval_every > 0 and scene.has_depth and scene.test_names:
