@@ -68,7 +68,7 @@ class TrainConfig:
     head_dilation: int = 1  # cells between the neighbours the head reads
     head_features: Literal["coord", "pyramid"] = "coord"  # what the head reads (pixviz.core.network.NetConfig)
     head_standardize: bool = False  # the head standardizes its inputs by the buffer's statistics
-    head_iters: int = 4000  # 0: from the buffer's size (buffer_mapping.HEAD_STEPS)
+    head_iters: int = 4000  # 0: from the buffer's size and the head's cost per row (buffer_mapping.HEAD_STEPS)
     head_batch: int = 4096
     head_lr: float = 2e-3  # one-cycle peak (AdamW)
     head_rep_max_px: float = 50.0  # the reprojection clamp shrinks from this ...
