@@ -143,9 +143,11 @@ def _backbone_heads(model: PixSelectNet, feats: dict[str, torch.Tensor], prep: P
     """A function giving the pretrained backbone's reliability map and its :class:`XFeatMaps` from the forward's
     features, running the backbone's own heads then (the strategies that read neither never pay for them)."""
 
+    keep = {k: feats[k] for k in ("feats_B64hw", "gray_B1HW")}  # what the heads and the maps read, no more
+
     def run() -> tuple[np.ndarray, XFeatMaps]:
         with torch.inference_mode():
-            out = {**feats, **model.backbone.heads(feats)}
+            out = {**keep, **model.backbone.heads(keep)}
         reliability_hw = out["reliability_B1hw"][0, 0].float().cpu().numpy()
         return reliability_hw, XFeatMaps.from_backbone({k: v.cpu() for k, v in out.items()}, prep.scale_xy, prep.size)
 
