@@ -269,6 +269,12 @@ def patches_at_cells(hidden_1Chw: torch.Tensor, cells_N: torch.Tensor, patch: in
     return hidden_1Chw[0][:, rows, cols].permute(1, 0, 2, 3).reshape(len(cells_N), C * patch * patch)
 
 
+def coord_head_macs(in_dim: int, width: int, layers: int) -> int:
+    """Multiply-adds of one row through a :class:`CoordHead` of that shape: what a training step costs per row on a
+    CPU."""
+    return in_dim * width + (layers - 1) * width * width + width * 3
+
+
 class CoordHead(nn.Module):
     """A per-cell MLP from a neighbourhood of hidden features to a scene-coordinate offset (ACE's head, as
     ``Linear`` layers on ``(N, D)`` rows: the same as 1x1 convolutions, and it runs on any subset of cells)."""
@@ -285,8 +291,8 @@ class CoordHead(nn.Module):
 
     @property
     def macs_per_row(self) -> int:
-        """Multiply-adds of one row through the head: what a training step costs per row on a CPU."""
-        return sum(m.in_features * m.out_features for m in self.modules() if isinstance(m, nn.Linear))
+        """:func:`coord_head_macs` of this head."""
+        return coord_head_macs(self.hidden[0].in_features, self.out.in_features, len(self.hidden) // 2)
 
     def forward(self, feat_ND: torch.Tensor) -> torch.Tensor:
         with torch.autocast(feat_ND.device.type, enabled=False):

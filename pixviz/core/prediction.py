@@ -24,13 +24,12 @@ class Prediction:
         reliability_hw: A pretrained backbone's own reliability map (XFeat's), None for the own encoder.
         backbone_maps: The xfeat backbone's maps (a :class:`pixviz.core.backbone.XFeatMaps`, at the network's input
             size), from which XFeat's keypoints and descriptors come without another forward; None otherwise.
-            Both can be lazy as the coordinates are: ``backbone_fn`` runs the backbone's own heads when either is
+            Both are lazy as the coordinates can be: ``backbone_fn`` runs the backbone's own heads when either is
             first read (most strategies never read them), its time added to ``network_ms``.
     """
 
     def __init__(self, heatmap_hw: np.ndarray, coords_hw3: np.ndarray | None, uv_hw2: np.ndarray,
                  network_ms: float = 0.0, *, coords_fn: CoordsFn | None = None,
-                 reliability_hw: np.ndarray | None = None, backbone_maps: object | None = None,
                  backbone_fn: BackboneFn | None = None) -> None:
         if coords_hw3 is None and coords_fn is None:
             raise ValueError("a Prediction needs coords_hw3 or coords_fn")
@@ -39,8 +38,8 @@ class Prediction:
         self.uv_hw2 = uv_hw2
         self.network_ms = network_ms
         self.coords_fn = coords_fn
-        self._reliability_hw = reliability_hw
-        self._backbone_maps = backbone_maps
+        self._reliability_hw: np.ndarray | None = None
+        self._backbone_maps: object | None = None
         self._backbone_fn = backbone_fn
 
     @property

@@ -24,7 +24,7 @@ import numpy as np
 import torch
 
 from pixviz.core.checkpoint import check_scene, model_from_checkpoint, read_checkpoint, save_checkpoint
-from pixviz.core.network import CONFIGS, NetConfig, PixSelectNet
+from pixviz.core.network import CONFIGS, NetConfig, PixSelectNet, coord_head_macs
 from pixviz.core.pnp import PnPConfig
 from pixviz.core.strategies import DENSE, PIXSELECT
 from pixviz.data.scene import load_scene
@@ -46,7 +46,7 @@ _logger = logging.getLogger(__name__)
 # docs/mapping.md, H1-H3); the bounds are the `cpu` preset's head (512 x 3 on 1152 inputs) in 3000-6000 steps of
 # 2048 rows: 6000 on the default scene's 2.3 M rows (B36), 3000 on templeRing's 0.27 M (B38); the heatmap's 1500 /
 # 600 steps of 8 views there (docs/mapping.md).
-_PRESET_HEAD_MACS = 1152 * 512 + 2 * 512 * 512 + 512 * 3
+_PRESET_HEAD_MACS = coord_head_macs(1152, 512, 3)
 HEAD_STEPS = (16, 3000 * 2048 * _PRESET_HEAD_MACS, 6000 * 2048 * _PRESET_HEAD_MACS)
 HEAT_STEPS = (20, 600 * 8, 1500 * 8)
 
