@@ -106,42 +106,6 @@ def test_buffer_rows_match_their_pixels_and_targets_under_augmentation(scene):
         assert np.median(px) < 0.4 and px.max() < 2.5, (np.median(px), px.max())
 
 
-def test_cell_targets_sit_at_cell_centres_on_their_points_depth(scene):
-    """``targets="cell"``: an SfM row is read at its cell's centre (the feature encodes that pixel), its target lies
-    exactly on the centre's ray at the SfM point's own depth, and without augmentation the centre is on the grid."""
-    model = _position_encoding_model(scene, patch=1)
-    data = TrainingSet(scene, model.conf, scene.train_names[:4], threads=1)
-    for im in data.images:
-        H, W = im.rgb_hw3.shape[:2]
-        u, v = (np.arange(W) + 0.5) / W, (np.arange(H) + 0.5) / H
-        im.rgb_hw3 = np.stack([np.broadcast_to(u[None], (H, W)), np.broadcast_to(v[:, None], (H, W)),
-                               np.zeros((H, W))], -1).__mul__(255).round().astype(np.uint8)
-    aug = AugmentConfig(scale_min=0.8, scale_max=1.25, rotation_deg=20, brightness=0, contrast=0, saturation=0, hue=0)
-    kw = dict(passes=2, cells=0, aug=aug, seed=1)
-    pix, cell = build_buffer(model, data, scene, **kw), build_buffer(model, data, scene, targets="cell", **kw)
-    assert len(pix) == len(cell) and torch.equal(pix.view_N, cell.view_N)
-    stride = model.conf.output_stride
-    for v, im in enumerate(data.images):
-        cam, rows = scene.camera(im.name), cell.view_N == v
-        n0 = len(im.uv_N2)  # the first pass: the image as it is
-        ray = cell.ray_N2[rows].double().numpy()
-        uv = np.asarray(cam.img_from_cam(np.concatenate([ray, np.ones((len(ray), 1))], 1)))
-        scale = np.array([im.rgb_hw3.shape[1] / cam.width, im.rgb_hw3.shape[0] / cam.height])
-        grid = uv[:n0] * scale / stride - 0.5  # whole numbers at cell centres of the network's input
-        assert np.abs(grid - np.round(grid)).max() < 1e-3
-        assert np.abs(uv[:n0] * scale - im.uv_N2).max() <= stride / 2 + 1e-3  # the point's own cell
-        H, W = cam.height, cam.width
-        inner = (uv[:, 0] > 40) & (uv[:, 0] < W - 40) & (uv[:, 1] > 40) & (uv[:, 1] < H - 40)
-        enc_uv = cell.feat_ND[rows].float().numpy() * [W, H]
-        assert np.median(np.linalg.norm(enc_uv[inner] - uv[inner], axis=1)) < 1.5
-        R, t = im.pose_44[:3, :3], im.pose_44[:3, 3]
-        on = cell.xyz_N3[rows].double().numpy() @ R.T + t
-        was = pix.xyz_N3[rows].double().numpy() @ R.T + t
-        assert np.abs(on[:, :2] / on[:, 2:] - ray).max() < 1e-5  # exactly on the centre's ray
-        assert np.allclose(on[:, 2], was[:, 2], rtol=1e-5)  # at the point's depth
-        assert not np.allclose(on, was)
-
-
 def test_mapping_loss_is_zero_at_the_truth_and_pulls_points_behind_the_camera():
     R = torch.eye(3)[None].repeat(3, 1, 1)
     t = torch.zeros(3, 3)

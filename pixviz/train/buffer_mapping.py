@@ -145,7 +145,7 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
         data = TrainingSet(scene, model.conf)
     try:
         buf = build_buffer(model, data, scene, passes=conf.buffer_passes, cells=conf.buffer_cells,
-                           aug=conf.augment_config(), seed=conf.seed, targets=conf.buffer_targets)
+                           aug=conf.augment_config(), seed=conf.seed)
     except ValueError as e:
         raise PixvizError(str(e)) from None
     buffer_min = (time.perf_counter() - t0) / 60.0

@@ -86,25 +86,11 @@ def _unwarp(uv_N2: np.ndarray, A_33: np.ndarray) -> np.ndarray:
     return uv_N2 @ Ainv[:2, :2].T + Ainv[:2, 2]
 
 
-def _on_rays(xyz_N3: np.ndarray, ray_N2: np.ndarray, pose_44: np.ndarray) -> np.ndarray:
-    """World points moved onto the rays ``ray_N2`` (normalized coordinates) at their own depth in the camera
-    ``pose_44`` (world to camera)."""
-    R, t = pose_44[:3, :3], pose_44[:3, 3]
-    z_N1 = (xyz_N3 @ R.T + t)[:, 2:]
-    return (np.concatenate([ray_N2 * z_N1, z_N1], 1) - t) @ R
-
-
 def build_buffer(model: PixSelectNet, data: TrainingSet, scene: Scene, *, passes: int, cells: int,
-                 aug: AugmentConfig, seed: int = 0, targets: str = "pixel",
-                 device: torch.device | str = "cpu") -> PixelBuffer:
-    """The buffer of ``model``'s frozen features over ``data`` (loaded at ``model.conf``'s input size).
-
-    ``targets="cell"`` reads each SfM row at the centre of its output cell, where a query reads the head, and
-    moves its 3D target to the centre's ray at the point's depth."""
+                 aug: AugmentConfig, seed: int = 0, device: torch.device | str = "cpu") -> PixelBuffer:
+    """The buffer of ``model``'s frozen features over ``data`` (loaded at ``model.conf``'s input size)."""
     if passes < 1 or cells < 0:
         raise ValueError("passes must be >= 1 and cells >= 0")
-    if targets not in ("pixel", "cell"):
-        raise ValueError(f"targets must be 'pixel' or 'cell', not {targets!r}")
     rng = np.random.default_rng(seed)
     stride, patch = model.conf.output_stride, model.conf.head_patch
     n_max = passes * sum(len(im.uv_N2) + cells for im in data.images)
@@ -130,9 +116,7 @@ def build_buffer(model: PixSelectNet, data: TrainingSet, scene: Scene, *, passes
                     s = make_sample(im, rng, aug if p > 0 else None)
                     H, W = s.rgb_hw3.shape[:2]
                     uv_cells = _random_cells(rng, s.A_33, (W, H), stride, cells)
-                    m = len(s.uv_N2)
-                    uv_sfm = s.uv_N2 if targets == "pixel" else (np.floor(s.uv_N2 / stride) + 0.5) * stride
-                    uv = np.concatenate([uv_sfm, uv_cells])
+                    uv = np.concatenate([s.uv_N2, uv_cells])
                     image = torch.from_numpy(s.rgb_hw3).permute(2, 0, 1)[None].to(device)
                     hidden, _ = model.coord_features(image, backbone_heads=False)
                     uv_t = torch.from_numpy(uv.astype(np.float32))[None].to(device)
@@ -148,9 +132,8 @@ def build_buffer(model: PixSelectNet, data: TrainingSet, scene: Scene, *, passes
                     feat[n:n + k] = f.to(torch.float16).cpu()
                     ray[n:n + k] = torch.from_numpy(r.astype(np.float32))
                     view[n:n + k] = v
-                    xyz_sfm = s.xyz_N3 if targets == "pixel" else _on_rays(s.xyz_N3, r[:m], im.pose_44)
-                    xyz[n:n + m] = torch.from_numpy(xyz_sfm.astype(np.float32))
-                    xyz[n + m:n + k] = float("nan")
+                    xyz[n:n + len(s.uv_N2)] = torch.from_numpy(s.xyz_N3.astype(np.float32))
+                    xyz[n + len(s.uv_N2):n + k] = float("nan")
                     n += k
                     bar.update(1)
     finally:

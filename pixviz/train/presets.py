@@ -61,9 +61,6 @@ class TrainConfig:
     encoder_from: str = ""  # buffer: a checkpoint whose network is frozen instead of training one first
     buffer_passes: int = 4  # views of each train image in the buffer, the first without augmentation
     buffer_cells: int = 1024  # random output cells per view beside its SfM pixels (reprojection loss only)
-    # Where an SfM row is read: at its pixel (the target exact) or at its cell's centre, where queries read the head
-    # (the target moved onto the centre's ray at the point's depth).
-    buffer_targets: Literal["pixel", "cell"] = "pixel"
     buffer_height: int = 0  # input height of the frozen network in the buffer and after (0: its own)
     head_width: int = 512
     head_layers: int = 3
