@@ -66,42 +66,6 @@ def test_temple_without_poses_maps_and_aligns_to_the_real_poses(temple_unposed):
     assert (root / "database.db").is_file()
 
 
-@pytest.fixture(scope="module")
-def temple_xfeat(tmp_path_factory):
-    """The same views mapped with XFeat's keypoints (``--features xfeat``), then SIFT's map on those poses."""
-    root = tmp_path_factory.mktemp("temple_xfeat")
-    (root / "images").mkdir()
-    for n in sorted(p.name for p in (TEMPLE / "images").iterdir())[::2]:
-        shutil.copyfile(TEMPLE / "images" / n, root / "images" / n)
-    return root, run_cli("map", root, "--features", "xfeat", "--test-every", "4", check=True)
-
-
-def test_xfeat_features_give_the_poses_and_sift_the_map(temple_xfeat):
-    from pixviz.core.sift import load_sift_map
-
-    root, proc = temple_xfeat
-    assert "map --sfm incremental with xfeat:" in proc.stdout
-    scene = load_scene(root)
-    registered = sorted(scene.names)
-    assert len(registered) >= N_TEMPLE - 1
-    gt = load_scene(TEMPLE)
-    est_c, gt_c = scene.centers(registered), gt.centers(registered)
-    s, R, t = umeyama(est_c, gt_c)
-    extent = np.linalg.norm(gt_c.max(0) - gt_c.min(0))
-    pos_err = np.linalg.norm(s * est_c @ R.T + t - gt_c, axis=1) / extent
-    assert np.median(pos_err) < 0.005, np.median(pos_err)
-    # the map is SIFT's, triangulated on XFeat's poses: the sift strategy reads its descriptors
-    assert "map: " in proc.stdout and scene.num_points3D > 1000
-    sift_map = load_sift_map(scene)
-    assert len(sift_map.point_ids_M) > 1000 and sift_map.descriptors_MD.shape[1] == 128
-
-
-def test_xfeat_features_are_refused_for_a_posed_scene(tmp_path):
-    proc = run_cli("map", TEMPLE, "--features", "xfeat", "--out", tmp_path / "out")
-    assert proc.returncode == 2 and "--features xfeat is for structure from motion" in proc.stderr
-    assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
-
-
 def test_a_mapped_scene_refuses_a_second_sfm_and_too_few_images_say_so(temple_unposed, tmp_path):
     root, _names, _ = temple_unposed
     proc = run_cli("map", root, "--sfm", "global")

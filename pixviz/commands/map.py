@@ -21,9 +21,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="no poses: map SCENE/images with pycolmap's incremental or global mapper, then split every "
                         "--test-every-th registered image off as a test image (a folder holding only images/ gets "
                         "incremental without the flag)")
-    p.add_argument("--features", choices=["sift", "xfeat"], default="sift",
-                   help="with --sfm: whose keypoints give the poses (xfeat: XFeat's, matched by mutual nearest "
-                        "neighbours; the map is then SIFT's, triangulated on those poses)")
     p.add_argument("--test-every", type=int, default=8, help="with --sfm: every N-th registered image is a test "
                                                              "image (default: 8)")
     from pixviz.data.sfm import MapConfig
@@ -41,8 +38,6 @@ def run(args: argparse.Namespace) -> int:
         args.sfm = "incremental"
         print(f"map: {args.scene} has images and no poses: structure from motion (--sfm incremental)")
     if args.sfm is None:
-        if args.features != "sift":
-            raise PixvizError("--features xfeat is for structure from motion (--sfm): posed scenes are mapped with SIFT")
         sfm.main(conf, args.scene, out_dir=args.out)
         return 0
 
@@ -50,13 +45,8 @@ def run(args: argparse.Namespace) -> int:
         raise PixvizError("--matcher poses needs poses; with --sfm use exhaustive (photos) or sequential (frames)")
     if args.out is not None:
         raise PixvizError("--out is not supported with --sfm: the model, database and split are written into SCENE")
-    sfm_conf = reconstruct.SfmConfig(sfm=args.sfm, matcher=conf.matcher, overlap=conf.overlap,
-                                     max_image_size=conf.max_image_size, max_num_features=conf.max_num_features,
-                                     test_every=args.test_every, num_threads=conf.num_threads, seed=conf.seed)
-    features = None
-    if args.features == "xfeat":
-        from pixviz.core.xfeat_sfm import XFeatImport
-
-        features = XFeatImport(max_image_size=conf.max_image_size)
-    reconstruct.main(sfm_conf, args.scene, features=features)
+    reconstruct.main(reconstruct.SfmConfig(sfm=args.sfm, matcher=conf.matcher, overlap=conf.overlap,
+                                           max_image_size=conf.max_image_size, max_num_features=conf.max_num_features,
+                                           test_every=args.test_every, num_threads=conf.num_threads, seed=conf.seed),
+                     args.scene)
     return 0

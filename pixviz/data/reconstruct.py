@@ -18,15 +18,14 @@ import sqlite3
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Literal, Protocol
+from typing import Literal
 
 import pycolmap
 from PIL import Image
 
 from pixviz.data.formats.splits import write_split
 from pixviz.data.scene import write_scene_model
-from pixviz.data.sfm import MapConfig, match_pairs, resolve_threads, sequential_pairs
-from pixviz.data.sfm import main as map_main
+from pixviz.data.sfm import match_pairs, resolve_threads, sequential_pairs
 from pixviz.util import progress
 from pixviz.util.atomic_io import atomic_write, is_writable_dir
 from pixviz.util.errors import PixvizError
@@ -48,18 +47,6 @@ class SfmConfig:
     test_every: int = 8
     num_threads: int = -1
     seed: int = 0
-
-
-class FeatureImport(Protocol):
-    """Features of one's own for the mapper instead of SIFT's (:class:`pixviz.core.xfeat_sfm.XFeatImport`): they
-    give the poses; the map is then SIFT's, triangulated on them as for posed images, so that every strategy finds
-    its database."""
-
-    name: str
-
-    def extract(self, db: Path, image_dir: Path, groups: list[list[str]]) -> dict: ...
-
-    def match(self, db: Path, pairs: list[tuple[str, str]], descs: dict, work: Path) -> None: ...
 
 
 @dataclass
@@ -150,30 +137,23 @@ def _check(scene_dir: Path) -> tuple[Path, list[str]]:
     return image_dir, names
 
 
-def reconstruct(conf: SfmConfig, image_dir: Path, names: list[str], work: Path, clock: Stopwatch,
-                features: FeatureImport | None = None) -> pycolmap.Reconstruction:
-    """SIFT (or ``features``), matching and mapping in ``work`` (which keeps ``database.db``); the largest model."""
+def reconstruct(conf: SfmConfig, image_dir: Path, names: list[str], work: Path, clock: Stopwatch
+                ) -> pycolmap.Reconstruction:
+    """SIFT, matching and mapping in ``work`` (which keeps ``database.db``); the largest model."""
     pycolmap.logging.minloglevel = 2
     db = work / "database.db"
-    groups = camera_groups(image_dir, names)
+    ext = pycolmap.FeatureExtractionOptions()
+    ext.max_image_size, ext.sift.max_num_features = conf.max_image_size, conf.max_num_features
+    if conf.num_threads > 0:
+        ext.num_threads = conf.num_threads
+    with stage(clock, "SIFT"):
+        _extract(db, image_dir, camera_groups(image_dir, names), ext)
     # COLMAP's sequential matcher's pairs (quadratic overlap on, no loop detection), or every pair
     pairs = (sequential_pairs(names, conf.overlap, quadratic=True) if conf.matcher == "sequential"
              else list(itertools.combinations(names, 2)))
-    if features is not None:
-        with stage(clock, "XFeat"):
-            descs = features.extract(db, image_dir, groups)
-        with stage(clock, "matching"):
-            features.match(db, pairs, descs, work)
-    else:
-        ext = pycolmap.FeatureExtractionOptions()
-        ext.max_image_size, ext.sift.max_num_features = conf.max_image_size, conf.max_num_features
-        if conf.num_threads > 0:
-            ext.num_threads = conf.num_threads
-        with stage(clock, "SIFT"):
-            _extract(db, image_dir, groups, ext)
-        with stage(clock, "matching"):
-            match_pairs(db, pairs, work, num_threads=resolve_threads(conf.num_threads), seed=conf.seed,
-                        desc=f"map: match ({conf.matcher})")
+    with stage(clock, "matching"):
+        match_pairs(db, pairs, work, num_threads=resolve_threads(conf.num_threads), seed=conf.seed,
+                    desc=f"map: match ({conf.matcher})")
     out = work / "models"
     out.mkdir()
     with stage(clock, f"{conf.sfm} mapping"), progress.bar(total=len(names), desc=f"map: {conf.sfm} SfM",
@@ -216,15 +196,13 @@ def drop_test_observations(rec: pycolmap.Reconstruction, test: list[str]) -> Non
     rec.update_point_3d_errors()
 
 
-def main(conf: SfmConfig, scene_dir: Path, *, clock: Stopwatch | None = None,
-         features: FeatureImport | None = None) -> SfmReport:
-    """Map the images of ``scene_dir`` without poses; write the model, database and split into it. With
-    ``features``, they give the poses, and the map is SIFT's triangulated on them."""
+def main(conf: SfmConfig, scene_dir: Path, *, clock: Stopwatch | None = None) -> SfmReport:
+    """Map the images of ``scene_dir`` without poses; write the model, database and split into it."""
     scene_dir = Path(scene_dir)
     clock = clock if clock is not None else Stopwatch()
     image_dir, names = _check(scene_dir)
     with tempfile.TemporaryDirectory(prefix="pixviz-sfm-") as tmp:
-        rec = reconstruct(conf, image_dir, names, Path(tmp), clock, features)
+        rec = reconstruct(conf, image_dir, names, Path(tmp), clock)
         n_reg = rec.num_reg_images()
         if n_reg < 3:
             raise PixvizError(f"only {n_reg} of {len(names)} images registered: usual causes are too little overlap "
@@ -232,18 +210,13 @@ def main(conf: SfmConfig, scene_dir: Path, *, clock: Stopwatch | None = None,
         train, test = split_registered(rec, conf.test_every)
         drop_test_observations(rec, test)
         write_scene_model(scene_dir, rec)
-        if features is None:
-            atomic_write(scene_dir / "database.db", lambda p: shutil.copyfile(Path(tmp) / "database.db", p))
+        atomic_write(scene_dir / "database.db", lambda p: shutil.copyfile(Path(tmp) / "database.db", p))
     write_split(scene_dir / "train.txt", train)
     write_split(scene_dir / "test.txt", test)
     report = SfmReport(len(names), n_reg, rec.num_points3D(),
                        float(rec.compute_mean_reprojection_error()) if rec.num_points3D() else float("nan"),
                        len(train), len(test), dict(clock.seconds))
-    print(f"map --sfm {conf.sfm}{f' with {features.name}' if features else ''}: {n_reg} of {len(names)} images registered ({len(train)} train, "
-          f"{len(test)} test), {report.n_points3D} points, mean reprojection error {report.mean_reproj_error:.3f} px "
-          f"-> {scene_dir / 'sparse' / '0'} ({', '.join(f'{k} {format_seconds(v)}' for k, v in clock.seconds.items())})")
-    if features is not None:  # the SIFT map on these poses: `sift` and `guided` read its database
-        map_main(MapConfig(matcher="poses", max_image_size=conf.max_image_size,
-                           max_num_features=conf.max_num_features, num_threads=conf.num_threads, seed=conf.seed),
-                 scene_dir)
+    print(f"map --sfm {conf.sfm}: {n_reg} of {len(names)} images registered ({len(train)} train, {len(test)} test), "
+          f"{report.n_points3D} points, mean reprojection error {report.mean_reproj_error:.3f} px -> "
+          f"{scene_dir / 'sparse' / '0'} ({', '.join(f'{k} {format_seconds(v)}' for k, v in clock.seconds.items())})")
     return report
