@@ -10,7 +10,11 @@ On every N-th test image of a scene with GT depth, at the default selection and 
   knew the error would give;
 - the shape of pixselect's errors on its cells that reproject within the RANSAC threshold under the GT pose (what
   the pose rests on): the median component along the viewing ray and across it, and how far the predicted points
-  reproject from their cells (pixels, median and mean offset).
+  reproject from their cells (pixels, median and mean offset);
+- the structure of those offsets over all cells within the threshold (A6): their correlation between two cells by
+  the cells' distance, and pixselect's pose from GT coordinates moved by them (``lateral``: each cell's own offset,
+  depth exact, the other cells as predicted) and by the same offsets shuffled among the image's cells (``lateral
+  shuffled``): what their spatial coherence costs beyond their size.
 """
 
 from __future__ import annotations
@@ -30,6 +34,9 @@ from pixviz.train.coord_eval import cell_ground_truth
 
 TOP = 1000
 SETS = ("pixselect", "oracle", f"oracle in top {TOP}")
+LATERAL = ("lateral", "lateral shuffled")
+DIST_CELLS = (0, 1.5, 3, 6, 12, 24)  # bins of the distance between two cells (cells), the last open
+PAIRS = 20_000  # random cell pairs per image for the correlation
 
 
 def error_anatomy(scene: Scene, loc: Localizer, names: list[str]) -> dict:
@@ -37,7 +44,8 @@ def error_anatomy(scene: Scene, loc: Localizer, names: list[str]) -> dict:
     localizer, or an oracle's).
 
     Returns:
-        ``t_err``: per set of :data:`SETS`, the translation error per image (inf: no pose); ``classes``: per class,
+        ``t_err``: per set of :data:`SETS` and :data:`LATERAL`, the translation error per image (inf: no pose);
+        ``corr``: per lower edge of :data:`DIST_CELLS`, the correlation of two cells' offsets; ``classes``: per class,
         ``(share of pixselect's cells, median 3D error of those with depth)``; over pixselect's cells with depth that
         reproject within the RANSAC threshold under the GT pose: ``along``, ``across``, the medians of the error's
         components along and across the viewing ray; ``offset_px``, the median distance of the reprojections from
@@ -45,7 +53,10 @@ def error_anatomy(scene: Scene, loc: Localizer, names: list[str]) -> dict:
     """
     sel = SelectConfig()
     pnp = pnp_for(sel.strategy, PnPConfig())
-    t_err: dict[str, list[float]] = {k: [] for k in SETS}
+    t_err: dict[str, list[float]] = {k: [] for k in SETS + LATERAL}
+    rng = np.random.default_rng(0)
+    dot = np.zeros(len(DIST_CELLS))
+    n_pairs = np.zeros(len(DIST_CELLS))
     labels, errs, along, across, offsets = [], [], [], [], []
     for name in names:
         pred, gt, cam = loc.prediction(name), loc.ground_truth(name), scene.camera(name)
@@ -65,13 +76,14 @@ def error_anatomy(scene: Scene, loc: Localizer, names: list[str]) -> dict:
             labels.append(gt.semantics_HW[np.clip(uv[cells, 1].astype(int), 0, h - 1),
                                           np.clip(uv[cells, 0].astype(int), 0, w - 1)])
             errs.append(err[cells])
-        ok = cells[np.isfinite(err[cells])]
-        cam_N3 = xyz[ok] @ gt.pose.R.T + gt.pose.t
-        front = cam_N3[:, 2] > 0
-        ok, cam_N3 = ok[front], cam_N3[front]
-        off = np.asarray(cam.img_from_cam(np.ascontiguousarray(cam_N3))) - uv[ok]
-        near = np.linalg.norm(off, axis=1) <= pnp.reproj_threshold  # the cells RANSAC could keep at the GT pose
-        ok, off = ok[near], off[near]
+        near, off_all = _offsets(cam, gt.pose, uv, xyz, gt_xyz, pnp.reproj_threshold)  # what RANSAC could keep
+        for key, t in _lateral_poses(cam, gt.pose, uv, xyz, gt_xyz, near, off_all, cells, pnp, rng).items():
+            t_err[key].append(t)
+        d, n = _correlation(uv[near], off_all[near], _cell_step(pred), rng)
+        dot += d
+        n_pairs += n
+        ok = cells[near[cells]]
+        off = off_all[ok]
         e = xyz[ok] - gt_xyz[ok]
         ray = gt_xyz[ok] - gt.pose.center
         ray /= np.linalg.norm(ray, axis=1, keepdims=True)
@@ -87,9 +99,69 @@ def error_anatomy(scene: Scene, loc: Localizer, names: list[str]) -> dict:
             finite = er[m][np.isfinite(er[m])]
             classes[cls["name"]] = (float(m.mean()), float(np.median(finite)) if len(finite) else np.nan)
     off = np.concatenate(offsets)
-    return {"t_err": t_err, "classes": classes, "along": float(np.median(np.concatenate(along))),
+    corr = {DIST_CELLS[i]: float(dot[i] / n_pairs[i]) if n_pairs[i] else np.nan for i in range(len(DIST_CELLS))}
+    return {"t_err": t_err, "classes": classes, "corr": corr, "along": float(np.median(np.concatenate(along))),
             "across": float(np.median(np.concatenate(across))),
             "offset_px": float(np.median(np.linalg.norm(off, axis=1))), "mean_offset_px": off.mean(0).tolist()}
+
+
+def _lateral_poses(cam, pose, uv_N2, xyz_N3, gt_N3, near_N, off_N2, cells, pnp, rng) -> dict[str, float]:
+    """Pixselect's pose error with the cells ``near_N`` moved onto their GT depth at their offsets (``lateral``) and
+    at the same offsets shuffled among them (``lateral shuffled``); the other cells as predicted."""
+    out = {}
+    for key, offsets_N2 in zip(LATERAL, (off_N2, _shuffled(off_N2, near_N, rng))):
+        moved = xyz_N3.copy()
+        moved[near_N] = _on_pixels(cam, pose, uv_N2[near_N] + offsets_N2[near_N], gt_N3[near_N])
+        r = solve(uv_N2[cells], moved[cells], cam, pnp)
+        out[key] = pose_error(r.pose, pose)[0] if r.pose is not None else np.inf
+    return out
+
+
+def _cell_step(pred) -> float:
+    """The distance between two neighbouring cells (input pixels) of a prediction's grid."""
+    uv = pred.uv_hw2
+    return float(uv[0, 1, 0] - uv[0, 0, 0]) if uv.shape[1] > 1 else float(uv[1, 0, 1] - uv[0, 0, 1])
+
+
+def _offsets(cam, pose, uv_N2, xyz_N3, gt_N3, max_px):
+    """Which cells have depth and reproject within ``max_px`` under the GT pose, and every cell's offset (pixels)."""
+    cam_N3 = xyz_N3 @ pose.R.T + pose.t
+    near = np.isfinite(gt_N3).all(1) & (cam_N3[:, 2] > 1e-6)
+    off = np.zeros_like(uv_N2)
+    off[near] = np.asarray(cam.img_from_cam(np.ascontiguousarray(cam_N3[near]))) - uv_N2[near]
+    near &= np.linalg.norm(off, axis=1) <= max_px
+    return near, off
+
+
+def _on_pixels(cam, pose, uv_N2, gt_N3):
+    """The points on the rays through ``uv_N2`` at the depths of ``gt_N3`` (world coordinates)."""
+    z = (gt_N3 @ pose.R.T + pose.t)[:, 2:]
+    ray = np.asarray(cam.cam_from_img(np.ascontiguousarray(uv_N2)))
+    return (np.concatenate([ray * z, z], 1) - pose.t) @ pose.R
+
+
+def _shuffled(off_N2, near_N, rng):
+    """The offsets of the cells ``near_N`` in a random order among them (the others unchanged)."""
+    out = off_N2.copy()
+    idx = np.flatnonzero(near_N)
+    out[idx] = off_N2[rng.permutation(idx)]
+    return out
+
+
+def _correlation(uv_N2, off_N2, stride, rng):
+    """Sums of the normalized products of two cells' (mean-free) offsets, and the pair counts, per distance bin."""
+    dot, n = np.zeros(len(DIST_CELLS)), np.zeros(len(DIST_CELLS))
+    if len(uv_N2) < 2:
+        return dot, n
+    o = off_N2 - off_N2.mean(0)
+    var = (o ** 2).sum(1).mean()
+    a, b = rng.integers(0, len(o), PAIRS), rng.integers(0, len(o), PAIRS)
+    keep = a != b
+    a, b = a[keep], b[keep]
+    k = np.digitize(np.linalg.norm(uv_N2[a] - uv_N2[b], axis=1) / stride, DIST_CELLS) - 1
+    np.add.at(dot, k, (o[a] * o[b]).sum(1) / max(var, 1e-12))
+    np.add.at(n, k, 1)
+    return dot, n
 
 
 def report(stats: dict) -> str:
@@ -101,6 +173,9 @@ def report(stats: dict) -> str:
     lines.append(f"cells within the RANSAC threshold at the GT pose: error along the ray {stats['along']:.3g}, across "
                  f"it {stats['across']:.3g}; reprojected {stats['offset_px']:.3g} px from the cells (mean offset "
                  f"{du:.2f}, {dv:.2f} px)")
+    bins = list(stats["corr"])
+    lines.append("correlation of two cells' offsets by their distance: " + ", ".join(
+        f"{lo:g}-{hi:g} cells {stats['corr'][lo]:.2f}" for lo, hi in zip(bins, bins[1:] + [np.inf])))
     return "\n".join(lines)
 
 

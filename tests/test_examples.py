@@ -160,12 +160,39 @@ def test_hd_queries_renders_the_test_views_again_at_another_size(tiny_scene, tmp
     assert hd.fingerprint() == scene.fingerprint() and hd.camera(hd.train_names[0]).width == cam.width
 
 
+def test_error_anatomy_finds_coherent_errors(wall):
+    """Errors smooth over a few cells (noise blurred over 2 cells) correlate between neighbours and not far apart."""
+    import cv2
+
+    from pixviz.viewer.oracle import OracleLocalizer
+
+    class SmoothOracle(OracleLocalizer):
+        def _oracle_prediction(self, name):
+            pred = super()._oracle_prediction(name)
+            h, w = pred.heatmap_hw.shape
+            field = np.random.default_rng(self.scene.names.index(name)).normal(0, 1, (h, w, 3)).astype(np.float32)
+            field = cv2.GaussianBlur(field, (0, 0), 2.0)
+            pred.coords_hw3[:] += 0.1 * field / field.std()
+            return pred
+
+    stats = _example("error_anatomy").error_anatomy(wall, SmoothOracle(wall, outliers=0.0, hard=[]), wall.test_names)
+    corr = stats["corr"]
+    assert corr[0] > 0.5 and corr[12] < 0.2 and corr[0] > corr[3] > corr[12], corr
+    # the same offsets shuffled among the cells average out (measured: 0.26 m -> 0.08 m, pixselect 0.25 m)
+    t = {k: float(np.median(v)) for k, v in stats["t_err"].items()}
+    assert t["lateral shuffled"] < 0.5 * t["lateral"], t
+
+
 def test_error_anatomy_on_oracle_outputs(wall, oracle):
     # Measured: pixselect 0.0125 m, both oracles 0.0098; 90% facade (0.023 m), 6% sky (no depth), 4% car; along the
     # ray 0.008, across 0.020 m, reprojected 0.54 px from the cells (GT + 1 cm noise at 6 m, focal 250 px).
     stats = _example("error_anatomy").error_anatomy(wall, oracle, wall.test_names)
     t = {k: float(np.median(v)) for k, v in stats["t_err"].items()}
-    assert list(t) == ["pixselect", "oracle", "oracle in top 1000"] and all(len(v) == 4 for v in stats["t_err"].values())
+    assert list(t) == ["pixselect", "oracle", "oracle in top 1000", "lateral", "lateral shuffled"]
+    assert all(len(v) == 4 for v in stats["t_err"].values())
+    # independent noise: no correlation between two cells' offsets at any distance (measured |r| <= 0.04)
+    assert all(abs(r) < 0.15 for r in stats["corr"].values()), stats["corr"]
+    assert t["lateral"] < 0.05 and t["lateral shuffled"] < 0.05, t
     assert t["pixselect"] < 0.05 and t["oracle"] <= t["pixselect"] + 1e-3, t
     shares = {k: s for k, (s, _) in stats["classes"].items()}
     assert abs(sum(shares.values()) - 1) < 1e-9 and set(shares) == {"sky", "facade", "car"}, shares
