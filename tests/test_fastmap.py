@@ -24,11 +24,10 @@ def _cell_centres(h, w, stride):
     return (torch.stack([jj.reshape(-1), ii.reshape(-1)], -1).float() + 0.5) * stride
 
 
-@pytest.mark.parametrize(("dilation", "head_global"), [(1, False), (3, False), (3, True)])
-def test_patch_reads_at_cell_centres_equal_inference_unfold(dilation, head_global):
+@pytest.mark.parametrize("dilation", [1, 3])
+def test_patch_reads_at_cell_centres_equal_inference_unfold(dilation):
     torch.manual_seed(0)
-    model = build_model(get_config("tiny").replace(head_width=16, head_layers=2, head_dilation=dilation,
-                                                   head_global=head_global)).eval()
+    model = build_model(get_config("tiny").replace(head_width=16, head_layers=2, head_dilation=dilation)).eval()
     image = torch.rand(1, 3, 96, 128)
     with torch.no_grad():
         hidden, _ = model.coord_features(image)
@@ -40,10 +39,6 @@ def test_patch_reads_at_cell_centres_equal_inference_unfold(dilation, head_globa
         i, j = 5, 7  # an inner cell: its first entry is channel 0 of the neighbour `dilation` cells up and left
         assert torch.isclose(rows[i * w + j, 0], hidden[0, 0, i - dilation, j - dilation], atol=1e-6)
         _, coords = model(image)  # the forward runs the head on every cell
-        rows = model.with_global(rows, hidden)
-        assert rows.shape[1] == hidden.shape[1] * (9 + head_global)
-        if head_global:  # the image's mean feature, unit length, on every row
-            assert torch.allclose(rows[:, -hidden.shape[1]:], F.normalize(hidden.mean((2, 3)), dim=1).expand(h * w, -1))
         assert torch.allclose(model.head_coords(rows).T.reshape(3, h, w), coords[0], atol=1e-5)
 
 
@@ -168,14 +163,12 @@ def test_train_mapping_buffer_writes_a_checkpoint_that_reloads_with_its_head(tin
     assert out.stat().st_mtime_ns == before
 
 
-@pytest.mark.parametrize("head_global", [False, True])
-def test_lazy_head_coordinates_equal_the_dense_forward(head_global):
+def test_lazy_head_coordinates_equal_the_dense_forward():
     """pixselect runs the head on its few hundred cells only; those coordinates must be the dense ones."""
     from pixviz.core.inference import predict
 
     torch.manual_seed(0)
-    model = build_model(get_config("tiny").replace(head_width=16, head_layers=2, head_global=head_global),
-                        np.array([1.0, 2.0, 3.0]), 5.0)
+    model = build_model(get_config("tiny").replace(head_width=16, head_layers=2), np.array([1.0, 2.0, 3.0]), 5.0)
     model.eval()
     rgb = (np.random.default_rng(0).random((240, 320, 3)) * 255).astype(np.uint8)
     lazy = predict(model, rgb)

@@ -162,6 +162,6 @@ def _head_at_cells(model: PixSelectNet, hidden_1Chw: torch.Tensor):
         idx = torch.from_numpy(np.asarray(cells_N, dtype=np.int64)).to(hidden_1Chw.device)
         with torch.inference_mode():
             feat_ND = patches_at_cells(hidden_1Chw, idx, model.conf.head_patch, model.conf.head_dilation)
-            return model.head_coords(model.with_global(feat_ND, hidden_1Chw)).float().cpu().numpy()
+            return model.head_coords(feat_ND).float().cpu().numpy()
 
     return coords_at

@@ -103,7 +103,6 @@ class NetConfig:
     backbone: str = "own"
     heat_width: int = 64
     head_dilation: int = 1
-    head_global: bool = False  # the head also reads the image's mean hidden features (GLACE's global context)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "encoder_widths", tuple(int(w) for w in self.encoder_widths))
@@ -345,8 +344,8 @@ class PixSelectNet(nn.Module):
         else:
             self.heat_head = HeatHead(XFEAT_CHANNELS, conf.heat_width)
         if conf.head_width:
-            in_dim = self.head_channels * (conf.head_patch ** 2 + int(conf.head_global))
-            self.coord_head = CoordHead(in_dim, conf.head_width, conf.head_layers, standardize=conf.head_standardize)
+            self.coord_head = CoordHead(self.head_channels * conf.head_patch ** 2, conf.head_width, conf.head_layers,
+                                        standardize=conf.head_standardize)
         self.register_buffer("coord_mean", torch.zeros(3) if coord_mean is None else
                              torch.as_tensor(coord_mean, dtype=torch.float32).reshape(3).clone())
         self.register_buffer("coord_scale", torch.tensor(float(coord_scale), dtype=torch.float32))
@@ -463,19 +462,8 @@ class PixSelectNet(nn.Module):
         """The head on every cell: offsets ``(B, 3, h, w)`` from the scene mean, in units of the scene scale."""
         assert self.coord_head is not None
         B, _, h, w = hidden_BChw.shape
-        x_BhwD = unfold_patches(hidden_BChw, self.conf.head_patch, self.conf.head_dilation).permute(0, 2, 3, 1)
-        x_ND = self.with_global(x_BhwD.reshape(B, h * w, -1), hidden_BChw).reshape(B * h * w, -1)
+        x_ND = unfold_patches(hidden_BChw, self.conf.head_patch, self.conf.head_dilation).permute(0, 2, 3, 1).reshape(B * h * w, -1)
         return self.coord_head(x_ND).view(B, h, w, 3).permute(0, 3, 1, 2)
-
-    def with_global(self, rows_BKD: torch.Tensor, hidden_BChw: torch.Tensor) -> torch.Tensor:
-        """Rows of head input (patch reads of ``hidden_BChw``, ``(B, K, D)`` or ``(K, D)`` for one image) with the
-        image's global context appended when ``conf.head_global``: the mean hidden feature, unit length."""
-        if not self.conf.head_global:
-            return rows_BKD
-        g_BC = F.normalize(hidden_BChw.float().mean((2, 3)), dim=1).to(rows_BKD.dtype)
-        if rows_BKD.dim() == 2:
-            return torch.cat([rows_BKD, g_BC[0].expand(len(rows_BKD), -1)], 1)
-        return torch.cat([rows_BKD, g_BC[:, None].expand(-1, rows_BKD.shape[1], -1)], 2)
 
     def head_coords(self, feat_ND: torch.Tensor) -> torch.Tensor:
         """Scene coordinates ``(N, 3)`` of rows of head input (:func:`patch_at`'s output)."""

@@ -62,8 +62,7 @@ def _heads(conf: TrainConfig, net: NetConfig) -> NetConfig:
     """``net`` with the recipe's heads, at the recipe's input height (0: ``net``'s)."""
     return net.replace(head_width=conf.head_width, head_layers=conf.head_layers, head_patch=conf.head_patch,
                        head_dilation=conf.head_dilation, head_features=conf.head_features,
-                       head_standardize=conf.head_standardize, head_global=conf.head_global,
-                       heat_width=conf.heat_width,
+                       head_standardize=conf.head_standardize, heat_width=conf.heat_width,
                        input_height=conf.buffer_height or net.input_height)
 
 

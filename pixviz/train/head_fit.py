@@ -50,7 +50,6 @@ class HeadFit:
     max_depth: float = 1000.0
     lambda_3d: float = 1.0
     lambda_rep: float = 1.0  # the reprojection (and pull) term; 0: L_3D alone, on the rows with an SfM point
-    global_noise: float = 0.01  # std of the noise on the global context (heads with ``head_global``)
     seed: int = 0
     log_every: int = 50
 
@@ -114,9 +113,6 @@ def fit_head(model: PixSelectNet, buf: PixelBuffer, fit: HeadFit, *, on_log: OnH
         for it in range(1, fit.iters + 1):
             idx = torch.randint(len(buf), (min(fit.batch, len(buf)),), generator=gen)
             rows = buf.rows(idx)
-            if model.conf.head_global:  # GLACE's noise: nearby views' contexts alike, so the head cannot memorize one
-                c = model.head_channels
-                rows["feat_ND"][:, -c:] += fit.global_noise * torch.randn(len(idx), c, generator=gen)
             xyz = model.head_coords(rows["feat_ND"])
             tau = clamp_px(fit, (it - 1) / max(fit.iters - 1, 1))
             loss, parts = mapping_loss(xyz, rows, fit, tau_px=tau, depth_ref=buf.depth_ref)

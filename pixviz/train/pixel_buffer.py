@@ -120,7 +120,7 @@ def build_buffer(model: PixSelectNet, data: TrainingSet, scene: Scene, *, passes
                     image = torch.from_numpy(s.rgb_hw3).permute(2, 0, 1)[None].to(device)
                     hidden, _ = model.coord_features(image, backbone_heads=False)
                     uv_t = torch.from_numpy(uv.astype(np.float32))[None].to(device)
-                    f = model.with_global(patch_at(hidden, uv_t, stride, patch, model.conf.head_dilation), hidden)[0]
+                    f = patch_at(hidden, uv_t, stride, patch, model.conf.head_dilation)[0]
                     # The pixel in the original image, then its undistorted ray in the original camera.
                     src_in = _unwarp(uv, s.A_33)
                     sx, sy = W / cam.width, H / cam.height

@@ -68,8 +68,6 @@ class TrainConfig:
     head_dilation: int = 1  # cells between the neighbours the head reads
     head_features: Literal["coord", "pyramid"] = "coord"  # what the head reads (pixviz.core.network.NetConfig)
     head_standardize: bool = False  # the head standardizes its inputs by the buffer's statistics
-    head_global: bool = False  # the head also reads the image's mean feature (GLACE), noised in training
-    head_global_noise: float = 0.01  # per channel: about a nearest view's distance over the 128 channels
     head_iters: int = 4000  # 0: from the buffer's size and the head's cost per row (buffer_mapping.HEAD_STEPS)
     head_batch: int = 4096
     head_lr: float = 2e-3  # one-cycle peak (AdamW)
@@ -95,7 +93,7 @@ class TrainConfig:
 
         return HeadFit(iters=self.head_iters, batch=self.head_batch, lr=self.head_lr, rep_max_px=self.head_rep_max_px,
                        rep_min_px=self.head_rep_min_px, lambda_3d=self.head_lambda_3d,
-                       lambda_rep=self.head_lambda_rep, global_noise=self.head_global_noise, seed=self.seed)
+                       lambda_rep=self.head_lambda_rep, seed=self.seed)
 
     def heat_fit(self):
         """The :class:`pixviz.train.heat_fit.HeatFit` these settings describe."""
