@@ -28,7 +28,7 @@ from pixviz.core.localizer import Localizer
 from pixviz.core.pnp import PnPConfig, solve
 from pixviz.core.selection import SelectConfig, select
 from pixviz.core.strategies import pnp_for
-from pixviz.data.geometry import pose_error
+from pixviz.data.geometry import pose_error, project, unproject
 from pixviz.data.scene import Scene, load_scene
 from pixviz.train.coord_eval import cell_ground_truth
 
@@ -111,7 +111,7 @@ def _lateral_poses(cam, pose, uv_N2, xyz_N3, gt_N3, near_N, off_N2, cells, pnp, 
     out = {}
     for key, offsets_N2 in zip(LATERAL, (off_N2, _shuffled(off_N2, near_N, rng))):
         moved = xyz_N3.copy()
-        moved[near_N] = _on_pixels(cam, pose, uv_N2[near_N] + offsets_N2[near_N], gt_N3[near_N])
+        moved[near_N] = unproject(cam, pose, uv_N2[near_N] + offsets_N2[near_N], project(cam, pose, gt_N3[near_N])[1])
         r = solve(uv_N2[cells], moved[cells], cam, pnp)
         out[key] = pose_error(r.pose, pose)[0] if r.pose is not None else np.inf
     return out
@@ -125,19 +125,12 @@ def _cell_step(pred) -> float:
 
 def _offsets(cam, pose, uv_N2, xyz_N3, gt_N3, max_px):
     """Which cells have depth and reproject within ``max_px`` under the GT pose, and every cell's offset (pixels)."""
-    cam_N3 = xyz_N3 @ pose.R.T + pose.t
-    near = np.isfinite(gt_N3).all(1) & (cam_N3[:, 2] > 1e-6)
+    proj_N2, z_N = project(cam, pose, xyz_N3)
+    near = np.isfinite(gt_N3).all(1) & (z_N > 1e-6)
     off = np.zeros_like(uv_N2)
-    off[near] = np.asarray(cam.img_from_cam(np.ascontiguousarray(cam_N3[near]))) - uv_N2[near]
+    off[near] = proj_N2[near] - uv_N2[near]
     near &= np.linalg.norm(off, axis=1) <= max_px
     return near, off
-
-
-def _on_pixels(cam, pose, uv_N2, gt_N3):
-    """The points on the rays through ``uv_N2`` at the depths of ``gt_N3`` (world coordinates)."""
-    z = (gt_N3 @ pose.R.T + pose.t)[:, 2:]
-    ray = np.asarray(cam.cam_from_img(np.ascontiguousarray(uv_N2)))
-    return (np.concatenate([ray * z, z], 1) - pose.t) @ pose.R
 
 
 def _shuffled(off_N2, near_N, rng):
