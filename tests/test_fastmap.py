@@ -104,6 +104,14 @@ def test_buffer_rows_match_their_pixels_and_targets_under_augmentation(scene):
         reproj = cam_xyz[:, :2] / cam_xyz[:, 2:]
         px = np.linalg.norm(reproj - ray[has], axis=1) * buf.focal_V[v].item()
         assert np.median(px) < 0.4 and px.max() < 2.5, (np.median(px), px.max())
+    # On a GPU the head is fitted where the buffer is: every tensor moves with it (checked on the meta device).
+    moved = buf.to("meta")
+    for f in dataclasses.fields(buf):
+        a, b = getattr(buf, f.name), getattr(moved, f.name)
+        if isinstance(a, torch.Tensor):
+            assert b.device.type == "meta" and b.shape == a.shape and b.dtype == a.dtype, f.name
+        else:
+            assert b == a, f.name
 
 
 def test_mapping_loss_is_zero_at_the_truth_and_pulls_points_behind_the_camera():

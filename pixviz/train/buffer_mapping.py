@@ -8,6 +8,8 @@
    atomically with the head (stage ``head``), its curve appended to the end-to-end one, and the minutes of each
    phase in ``extra["mapping_minutes"]``. An interrupted head fit starts again from the buffer on ``--resume``.
 
+Everything runs on ``conf.device`` (the buffer too, so that the head's batches are drawn where it is fitted).
+
 With ``backbone="xfeat"`` step 1 is XFeat's pretrained CNN (nothing is trained end to end), and after the
 coordinate head the heatmap head is fitted on the backbone's cached feature maps (:mod:`pixviz.train.heat_fit`).
 """
@@ -24,6 +26,7 @@ import numpy as np
 import torch
 
 from pixviz.core.checkpoint import check_scene, model_from_checkpoint, read_checkpoint, save_checkpoint
+from pixviz.core.inference import resolve_device
 from pixviz.core.network import CONFIGS, NetConfig, PixSelectNet, coord_head_macs
 from pixviz.core.pnp import PnPConfig
 from pixviz.core.strategies import DENSE, PIXSELECT
@@ -104,7 +107,7 @@ def probe(model: PixSelectNet, scene, names: list[str]) -> dict[str, float]:
     model.eval()
     try:
         out = {"test_coord_err": scene_coord_error(model, scene, names)}
-        loc = Localizer(scene, model)
+        loc = Localizer(scene, model, device=str(next(model.parameters()).device))
         for strategy in (PIXSELECT, DENSE):
             t = [loc.localize(n, SelectConfig(strategy=strategy), PnPConfig()).t_err for n in names]
             out[f"test_t_err_{strategy}"] = float(np.median(t))
@@ -143,9 +146,11 @@ def main(conf: TrainConfig, scene_dir: Path, out: Path, *, resume: bool = False,
         model = head_network(base, conf)
         t0 = time.perf_counter()
         data = TrainingSet(scene, model.conf)
+    device = resolve_device(conf.device)
+    model.to(device)
     try:
         buf = build_buffer(model, data, scene, passes=conf.buffer_passes, cells=conf.buffer_cells,
-                           aug=conf.augment_config(), seed=conf.seed)
+                           aug=conf.augment_config(), seed=conf.seed, device=device).to(device)
     except ValueError as e:
         raise PixvizError(str(e)) from None
     buffer_min = (time.perf_counter() - t0) / 60.0

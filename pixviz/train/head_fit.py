@@ -111,8 +111,8 @@ def fit_head(model: PixSelectNet, buf: PixelBuffer, fit: HeadFit, *, on_log: OnH
     bar = progress.bar(total=fit.iters, desc="mapping [2/2 head]", unit="it")
     try:
         for it in range(1, fit.iters + 1):
-            idx = torch.randint(len(buf), (min(fit.batch, len(buf)),), generator=gen)
-            rows = buf.rows(idx)
+            idx = torch.randint(len(buf), (min(fit.batch, len(buf)),), generator=gen)  # on the CPU: seeded alike
+            rows = buf.rows(idx.to(buf.feat_ND.device))
             xyz = model.head_coords(rows["feat_ND"])
             tau = clamp_px(fit, (it - 1) / max(fit.iters - 1, 1))
             loss, parts = mapping_loss(xyz, rows, fit, tau_px=tau, depth_ref=buf.depth_ref)

@@ -54,6 +54,7 @@ def build_heat_cache(model: PixSelectNet, data: TrainingSet, *, passes: int, aug
         raise ValueError("the heatmap head is fitted on a pretrained backbone only")
     rng = np.random.default_rng(seed + 1)
     stride = model.conf.output_stride
+    device = next(model.parameters()).device
     feats, refs = [], []
     bar = progress.bar(total=passes * len(data.images), desc="mapping [heatmap features]", unit="view")
     try:
@@ -61,11 +62,11 @@ def build_heat_cache(model: PixSelectNet, data: TrainingSet, *, passes: int, aug
             for p in range(passes):
                 for im in data.images:
                     s = make_sample(im, rng, aug if p > 0 else None)
-                    image = torch.from_numpy(s.rgb_hw3).permute(2, 0, 1)[None]
+                    image = torch.from_numpy(s.rgb_hw3).permute(2, 0, 1)[None].to(device)
                     f = model.backbone(image)["feats_B64hw"]
                     h, w = f.shape[-2:]
-                    uv = torch.from_numpy(s.uv_N2.astype(np.float32))[None]
-                    ref = keypoint_heatmap(uv, torch.ones(uv.shape[:2], dtype=torch.bool), h, w, stride)
+                    uv = torch.from_numpy(s.uv_N2.astype(np.float32))[None].to(device)
+                    ref = keypoint_heatmap(uv, torch.ones(uv.shape[:2], dtype=torch.bool, device=device), h, w, stride)
                     feats.append(f[0].to(torch.float16))
                     refs.append(ref[0])
                     bar.update(1)

@@ -19,6 +19,7 @@ Rows are in the order they were made; the head's batches draw random rows from a
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 from dataclasses import dataclass
@@ -58,6 +59,11 @@ class PixelBuffer:
     @property
     def nbytes(self) -> int:
         return sum(t.element_size() * t.numel() for t in (self.feat_ND, self.ray_N2, self.view_N, self.xyz_N3))
+
+    def to(self, device: torch.device | str) -> PixelBuffer:
+        """The buffer with every tensor on ``device`` (the head is fitted where the buffer is)."""
+        tensors = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        return dataclasses.replace(self, **{k: v.to(device) for k, v in tensors.items() if isinstance(v, torch.Tensor)})
 
     def rows(self, idx: torch.Tensor) -> dict[str, torch.Tensor]:
         """A batch: the rows ``idx`` with their view's pose and focal length."""
