@@ -111,7 +111,7 @@ def fit_head(model: PixSelectNet, buf: PixelBuffer, fit: HeadFit, *, on_log: OnH
     bar = progress.bar(total=fit.iters, desc="mapping [2/2 head]", unit="it")
     try:
         for it in range(1, fit.iters + 1):
-            idx = torch.randint(len(buf), (min(fit.batch, len(buf)),), generator=gen)  # on the CPU: seeded alike
+            idx = torch.randint(len(buf), (min(fit.batch, len(buf)),), generator=gen)  # drawn on the CPU: one seed, one batch order on any device
             rows = buf.rows(idx.to(buf.feat_ND.device))
             xyz = model.head_coords(rows["feat_ND"])
             tau = clamp_px(fit, (it - 1) / max(fit.iters - 1, 1))
