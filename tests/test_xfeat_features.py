@@ -12,10 +12,12 @@ from scipy.spatial import cKDTree
 
 from pixviz.core import feature_map
 from pixviz.core.guided import CandidateIndex, _match_candidates, _match_dense, mean_descriptors
+from pixviz.core.patch_align import AlignConfig
 from pixviz.core.pnp import PnPConfig
 from pixviz.core.selection import SelectConfig
 from pixviz.core.xfeat import XFeatExtractor, descriptors_at, detect, mutual_nearest
 from pixviz.data import feature_cache
+from pixviz.data.geometry import unproject
 from pixviz.data.scene import load_scene
 from pixviz.util.errors import PixvizError
 
@@ -77,7 +79,11 @@ def test_an_xfeat_map_points_descriptors_are_those_sampled_at_its_observations(x
         want = descriptors_at(extractor.maps(scene.load_rgb(img.name)), np.array([p.xy for p in obs]))
         assert np.array_equal(fmap.point_ids_M[rows], [p.point3D_id for p in obs])
         assert np.allclose(fmap.descriptors_MD[rows], want, atol=2e-3)
-        assert np.allclose(fmap.xyz_M3[rows], [tri.points3D[p.point3D_id].xyz for p in obs])
+        assert np.array_equal(fmap.image_ids_M[rows], np.full(len(obs), img.image_id))
+        # the positions aligned within the search of the keypoints, the points triangulated again near them
+        assert np.abs(fmap.uv_M2[rows] - [p.xy for p in obs]).max() <= AlignConfig().search + 1
+        tri_xyz = np.array([tri.points3D[p.point3D_id].xyz for p in obs])
+        assert np.median(np.linalg.norm(fmap.xyz_M3[rows] - tri_xyz, axis=1)) < 0.01 * scene.extent()
         checked += len(obs)
     assert checked > 100
     # one descriptor per point: its observations' mean, unit length (what guided matches against by default)
@@ -85,6 +91,38 @@ def test_an_xfeat_map_points_descriptors_are_those_sampled_at_its_observations(x
     pid = int(single.point_ids_M[0])
     mean = fmap.descriptors_MD[fmap.point_ids_M == pid].mean(0)
     assert np.allclose(single.descriptors_MD[0], mean / np.linalg.norm(mean), atol=1e-5)
+
+
+def test_the_xfeat_maps_observations_are_aligned_onto_one_surface_point_each(xfeat_map):
+    """Each point's observations back-projected with the GT depth: aligned (the map's positions), they land nearer
+    one another on the surface than XFeat's keypoints do (the reconstruction's)."""
+    scene, fmap, tri = xfeat_map
+    names = {img.image_id: img.name for img in tri.images.values()}
+    depth = {i: scene.depth(n) for i, n in names.items()}
+
+    def spread(uv_M2: np.ndarray) -> float:
+        X = np.full((len(uv_M2), 3), np.nan)
+        for i, n in names.items():
+            rows = np.flatnonzero(fmap.image_ids_M == i)
+            col, row = np.floor(uv_M2[rows]).astype(int).T
+            d = depth[i][row.clip(0, depth[i].shape[0] - 1), col.clip(0, depth[i].shape[1] - 1)]
+            X[rows] = unproject(scene.camera(n), scene.pose(n), uv_M2[rows], d)
+        out = []
+        for pid in np.unique(fmap.point_ids_M):
+            P = X[fmap.point_ids_M == pid]
+            P = P[np.isfinite(P).all(1)]
+            if len(P) >= 3:
+                out.append(np.median(np.linalg.norm(P - np.median(P, 0), axis=1)))
+        return float(np.median(out))
+
+    raw = np.zeros_like(fmap.uv_M2)
+    start = 0
+    for img in tri.images.values():
+        obs = [p.xy for p in img.points2D if p.has_point3D()]
+        raw[start:start + len(obs)] = obs
+        start += len(obs)
+    aligned, keypoints = spread(fmap.uv_M2), spread(raw)
+    assert aligned < 0.5 * keypoints, (aligned, keypoints)
 
 
 def test_the_xfeat_map_is_cached_per_scene_and_read_back_checked(xfeat_map, extractor, tmp_path, monkeypatch):
@@ -100,6 +138,7 @@ def test_the_xfeat_map_is_cached_per_scene_and_read_back_checked(xfeat_map, extr
     (listed,) = feature_cache.cached_maps(scene, tmp_path)  # what `pixviz info` shows
     assert listed["path"] == str(path) and listed["height"] == 240
     assert listed["n_observations"] == len(fmap.point_ids_M) and listed["n_points3D"] == len(set(fmap.point_ids_M))
+    assert np.array_equal(again.image_ids_M, fmap.image_ids_M) and np.allclose(again.uv_M2, fmap.uv_M2)
     np.savez(path, descriptors=np.zeros((3, 64)), point_ids=np.zeros(2, np.int64), xyz=np.zeros((3, 3)))
     with pytest.raises(PixvizError, match="point_ids"):
         feature_map.load_or_build(scene, extractor, tmp_path, conf)
@@ -160,7 +199,7 @@ def test_xfeat_and_guided_on_xfeat_features_localize_tiny_scene_queries(tiny_sce
         for r in (plain, with_prior):
             g = r.diagnostics["guided"]
             assert g["features"] == "xfeat" and g["matches"] == r.n_keypoints <= g["with_candidates"] <= g["kept"]
-            assert {"xfeat", "keypoints", "match", "pnp"} <= set(r.timings)
+            assert {"xfeat", "keypoints", "match", "align", "pnp"} <= set(r.timings)
         assert plain.diagnostics["guided"]["kept"] == plain.diagnostics["guided"]["keypoints"]  # no heatmap filter
         assert plain.timings["network"] == 0.0
         good += with_prior.ok and with_prior.t_err < 0.01 * extent

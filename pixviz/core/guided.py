@@ -166,6 +166,7 @@ class GuidedMatches:
     xyz_N3: np.ndarray
     scores_N: np.ndarray
     feature_idx_N: np.ndarray  # the matched features' indices among the image's keypoints
+    point_ids_N: np.ndarray  # the matched 3D points' ids
     kept_K: np.ndarray  # indices of the keypoints the heatmap kept
     heat_F: np.ndarray  # the heatmap at every keypoint (0 without a network)
     n_with_candidates: int  # kept keypoints with at least one candidate point (all of them without the prior)
@@ -233,7 +234,8 @@ def match_guided(pred: Prediction | None, uv_F2: np.ndarray, desc_FD: np.ndarray
     if not prior:
         m = matcher.match_features(uv_F2[kept], desc_FD[kept], feature_idx_N=kept)
         t2 = time.perf_counter()
-        return GuidedMatches(m["uv_N2"], m["xyz_N3"], m["scores_N"], m["feature_idx_N"], kept, heat_F, len(kept),
+        return GuidedMatches(m["uv_N2"], m["xyz_N3"], m["scores_N"], m["feature_idx_N"], m["point_ids_N"], kept,
+                             heat_F, len(kept),
                              {"filter": (t1 - t0) * 1e3, "candidates": 0.0, "match": (t2 - t1) * 1e3})
     cells_K = cell_of(pred, uv_F2[kept])
     xyz_K3 = pred.coords_at(cells_K).astype(np.float64)
@@ -257,8 +259,8 @@ def match_guided(pred: Prediction | None, uv_F2: np.ndarray, desc_FD: np.ndarray
         q, obs, score = _match_candidates(kept, cands, desc_FD, index, sel.guided_ratio, locality_K=cells_K)
     q, obs, score = one_per_point(q, obs, score, index.map.point_ids_M)
     t3 = time.perf_counter()
-    return GuidedMatches(uv_F2[q].reshape(-1, 2), index.map.xyz_M3[obs].reshape(-1, 3), score, q, kept, heat_F,
-                         n_with,
+    return GuidedMatches(uv_F2[q].reshape(-1, 2), index.map.xyz_M3[obs].reshape(-1, 3), score, q,
+                         index.map.point_ids_M[obs].reshape(-1), kept, heat_F, n_with,
                          # candidates: the coordinate head on the kept keypoints' cells, then the KD-tree
                          {"filter": (t1 - t0) * 1e3, "candidates": (t2 - t1) * 1e3, "match": (t3 - t2) * 1e3})
 

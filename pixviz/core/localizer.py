@@ -15,12 +15,13 @@ import pycolmap
 
 from pixviz.core.backbone import XFeatBackbone
 from pixviz.core.guided import CandidateIndex, heat_mask, match_guided, median_prior_error, radius
-from pixviz.core.pnp import MIN_POINTS, PnPConfig
+from pixviz.core.patch_align import MapObservations, to_gray
+from pixviz.core.pnp import MIN_POINTS, PnPConfig, solve
 from pixviz.core.prediction import Prediction
 from pixviz.core.result import GUIDED_COUNTS, QueryGT, QueryResult, failed_result, solved_result
 from pixviz.core.selection import SelectConfig, select
 from pixviz.core.sift import MapMatcher, SiftMatcher, load_sift_map
-from pixviz.core.strategies import TABLE, available, features_of
+from pixviz.core.strategies import TABLE, available, features_of, pnp_for
 from pixviz.data.images import ImageReadError
 from pixviz.data.sfm import DATABASE_NAME
 from pixviz.util.cpu_threads import ForwardThreads, quiet_blas
@@ -100,6 +101,7 @@ class Localizer:
         self._feature_maps = feature_maps
         self._xfeat: dict[int, object] = {}  # height -> XFeatExtractor
         self._xfeat_matchers: dict[int, MapMatcher] = {}  # height -> the XFeat map's matcher (its .map)
+        self._map_observations: dict[int, MapObservations] = {}  # height -> the XFeat map's, to align matches to
         quiet_blas()  # numpy's spinning BLAS threads slowed the next CPU forward 2-3x (see quiet_blas)
 
     @property
@@ -303,13 +305,34 @@ class Localizer:
         uv_F2, _desc, stages = self.query_features(name, sel)
         kept_F = np.zeros(len(uv_F2), bool)
         kept_F[m.kept_K] = True
-        r = self._from_matches(name, sel, pnp, m.uv_N2, m.xyz_N3, m.scores_N, m.feature_idx_N, {**stages, **m.timings},
+        uv_N2, stages = m.uv_N2, {**stages, **m.timings}
+        if features_of(sel) == "xfeat" and sel.xfeat_align:
+            uv_N2, stages["align"] = self._aligned(name, sel, pnp, m)
+        r = self._from_matches(name, sel, pnp, uv_N2, m.xyz_N3, m.scores_N, m.feature_idx_N, stages,
                                network_ms=self.prediction(name).network_ms if info.needs_network else 0.0)
         r.diagnostics[GUIDED_COUNTS] = {"features": features_of(sel), "keypoints": len(uv_F2), "kept": len(m.kept_K),
                                         "with_candidates": m.n_with_candidates, "matches": len(m.uv_N2),
                                         "radius": self.guided_radius(sel) if info.prior else None}
         r.features = {"uv_F2": uv_F2, "kept_F": kept_F}
         return r
+
+    def _aligned(self, name: str, sel: SelectConfig, pnp: PnPConfig, m) -> tuple[np.ndarray, float]:
+        """The matches' query positions aligned to their points' observations (:mod:`pixviz.core.patch_align`; the
+        pose from a first PnP on them), and the stage's ms (the first PnP included); as they were where it fails."""
+        t0 = time.perf_counter()
+        first = solve(m.uv_N2, m.xyz_N3, self.scene.camera(name), pnp_for(sel.strategy, pnp))
+        if first.pose is None:
+            return m.uv_N2, (time.perf_counter() - t0) * 1e3
+        gt = self.ground_truth(name)
+        rgb = gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name)
+        uv = self._observations(self.xfeat_height(sel)).align(
+            to_gray(rgb), self.scene.camera(name), first.pose, m.uv_N2, m.xyz_N3, m.point_ids_N)
+        return uv, (time.perf_counter() - t0) * 1e3
+
+    def _observations(self, height: int) -> MapObservations:
+        if height not in self._map_observations:
+            self._map_observations[height] = MapObservations(self.scene, self.xfeat_matcher(height).map)
+        return self._map_observations[height]
 
     def _localize_sift(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
         m = self.sift_matches(name, sel)

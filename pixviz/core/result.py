@@ -19,8 +19,8 @@ from pixviz.data.geometry import Pose, pose_error, unproject
 # matches, radius): named after the strategy, as it always was.
 GUIDED_COUNTS = strategies.GUIDED
 # The matched strategies' own stages in ``QueryResult.timings``, in order (their sum is ``select``): SIFT's extraction;
-# XFeat's own forward and its keypoints; the heatmap filter, the candidates, the matching.
-MATCHING_STAGES = ("extract", "xfeat", "keypoints", "filter", "candidates", "match")
+# XFeat's own forward and its keypoints; the heatmap filter, the candidates, the matching; XFeat's matches aligned.
+MATCHING_STAGES = ("extract", "xfeat", "keypoints", "filter", "candidates", "match", "align")
 
 # Classes the paper expects PixSelect to avoid.
 UNRELIABLE_CLASSES = ("sky", "tree", "person", "car")

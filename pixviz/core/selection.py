@@ -74,6 +74,9 @@ class SelectConfig:
                 "backbone, whose forward then gives the features; else 480)"})
     guided_descriptors: Literal["mean", "all"] = field(default="mean", metadata={
         "help": "a map point's descriptor for guided matching: its observations' mean, or each observation's"})
+    xfeat_align: bool = field(default=True, metadata={
+        "help": "XFeat's matches moved to where their map point's nearest observation correlates best (its patch "
+                "warped by a first pose), then PnP again"})
     # Query SIFT extraction: COLMAP's (pycolmap, as the map was made) or OpenCV's (the same descriptors once
     # root-normalized, about 4x faster: docs/guided.md): sift_extractor for the `sift` strategy (the classical anchor
     # keeps COLMAP's), guided_extractor for the guided ones.

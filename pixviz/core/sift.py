@@ -41,11 +41,14 @@ class SiftConfig:
 
 @dataclass
 class SiftMap:
-    """All observation descriptors of the map's points."""
+    """All observation descriptors of the map's points (and, for the XFeat map, which image and position each row
+    observes: what a query's matches are aligned to, :mod:`pixviz.core.patch_align`)."""
 
     descriptors_MD: np.ndarray  # float32, one row per observation
     point_ids_M: np.ndarray
     xyz_M3: np.ndarray
+    image_ids_M: np.ndarray | None = None
+    uv_M2: np.ndarray | None = None
 
     @property
     def nbytes_uint8(self) -> int:
@@ -110,7 +113,8 @@ class MapMatcher:
         """2D-3D matches of features extracted already (``feature_idx_N``: their indices among the image's).
 
         Returns:
-            ``uv_N2``, ``xyz_N3``, ``scores_N`` (1 - ratio), ``feature_idx_N``, and ``extract_ms``, ``match_ms``.
+            ``uv_N2``, ``xyz_N3``, ``point_ids_N``, ``scores_N`` (1 - ratio), ``feature_idx_N``, and
+            ``extract_ms``, ``match_ms``.
         """
         t1 = time.perf_counter()
         keep_q, keep_m, score = [], [], []
@@ -126,6 +130,7 @@ class MapMatcher:
         idx = q if feature_idx_N is None else np.asarray(feature_idx_N, dtype=np.int64)[q]
         return {"uv_N2": uv_N2[q] if len(q) else np.zeros((0, 2)),
                 "xyz_N3": self.map.xyz_M3[mi] if len(mi) else np.zeros((0, 3)),
+                "point_ids_N": self.map.point_ids_M[mi] if len(mi) else np.zeros(0, np.int64),
                 "scores_N": score, "feature_idx_N": idx, "extract_ms": extract_ms, "match_ms": (t2 - t1) * 1e3}
 
 
@@ -187,7 +192,8 @@ class SiftMatcher(MapMatcher):
         """2D-3D matches of a query image.
 
         Returns:
-            ``uv_N2``, ``xyz_N3``, ``scores_N`` (1 - ratio), ``feature_idx_N``, and ``extract_ms``, ``match_ms``.
+            ``uv_N2``, ``xyz_N3``, ``point_ids_N``, ``scores_N`` (1 - ratio), ``feature_idx_N``, and
+            ``extract_ms``, ``match_ms``.
         """
         t0 = time.perf_counter()
         uv, desc = self.features(rgb_HW3)

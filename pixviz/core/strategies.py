@@ -94,11 +94,16 @@ class StrategyInfo:
 
 def _guided_label(s) -> str:
     feats = "" if TABLE[s.strategy].features else f" {features_of(s)}"
-    return f"{s.strategy}{feats} T={s.guided_threshold} K={s.guided_max_kps} r={s.guided_radius or 'auto'} " \
-           f"ratio={s.guided_ratio}"
+    return f"{s.strategy}{feats}{_unaligned(s)} T={s.guided_threshold} K={s.guided_max_kps} " \
+           f"r={s.guided_radius or 'auto'} ratio={s.guided_ratio}"
 
 
-_GUIDED_READS = ("guided_features", "guided_descriptors", "guided_extractor", "xfeat_height", *_SIFT_READS)
+def _unaligned(s) -> str:
+    return " unaligned" if features_of(s) == "xfeat" and not s.xfeat_align else ""
+
+
+_GUIDED_READS = ("guided_features", "guided_descriptors", "guided_extractor", "xfeat_height", "xfeat_align",
+                 *_SIFT_READS)
 TABLE: dict[str, StrategyInfo] = {s.name: s for s in (
     StrategyInfo(PIXSELECT, "NMS maxima with score >= threshold, at most K (the method)", "heatmap",
                  ("threshold", "nms", "max_kps"), lambda s: f"pixselect T={s.threshold} nms={s.nms} K={s.max_kps}"),
@@ -123,7 +128,8 @@ TABLE: dict[str, StrategyInfo] = {s.name: s for s in (
                  "matched", ("guided_threshold", "guided_max_kps", "guided_extract", *_GUIDED_READS), _guided_label,
                  heat_filter=True, ablation=True),
     StrategyInfo(XFEAT, "XFeat keypoints matched to the scene's XFeat map (no network): the learned analogue of sift",
-                 "matched", ("xfeat_height",), lambda s: f"xfeat h={s.xfeat_height or 'auto'}", features="xfeat",
+                 "matched", ("xfeat_height", "xfeat_align"), lambda s: f"xfeat{_unaligned(s)} h={s.xfeat_height or 'auto'}",
+                 features="xfeat",
                  ablation=True),
     StrategyInfo(XFEAT_REL, "NMS maxima of XFeat's own reliability map, top K (no threshold): the heatmap head's "
                  "control", "backbone", ("nms", "max_kps"), lambda s: f"xfeat_rel nms={s.nms} K={s.max_kps}"),

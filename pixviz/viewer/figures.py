@@ -16,8 +16,8 @@ SET_COLORS = {"A": "rgb(230,40,40)", "B": "rgb(30,110,255)"}
 # The network, the matching strategies' own stages, then the rest of the selection, and PnP.
 STAGES = ("network", *MATCHING_STAGES, "select", "pnp")
 STAGE_COLORS = {"network": "#6c8ebf", "extract": "#97c98a", "xfeat": "#5b8c7a", "keypoints": "#a3d9c9",
-                "filter": "#c9e4a6", "candidates": "#e3c9a6", "match": "#82b366", "select": "#b3b3b3",
-                "pnp": "#d6b656"}
+                "filter": "#c9e4a6", "candidates": "#e3c9a6", "match": "#82b366", "align": "#b5a6e3",
+                "select": "#b3b3b3", "pnp": "#d6b656"}
 # Heights are Viser's (width * aspect of the GUI handle), not the layout's.
 _LAYOUT = dict(margin=dict(l=36, r=8, t=28, b=28), showlegend=False, font=dict(size=10),
                paper_bgcolor="white", plot_bgcolor="#f6f6f6", template="none")
