@@ -8,7 +8,7 @@ import pytest
 from pixviz.core.localizer import Localizer
 from pixviz.core.pnp import PnPConfig
 from pixviz.core.selection import SelectConfig
-from pixviz.core.sift import load_sift_map
+from pixviz.core.sift import MapMatcher, SiftMap, load_sift_map
 from pixviz.data.scene import load_scene
 from pixviz.util.errors import PixvizError
 
@@ -112,3 +112,22 @@ def test_opencvs_sift_finds_colmaps_keypoints_with_colmaps_descriptors():
     uv_m, desc_m = matcher.features(rgb, extractor="opencv", mask_HW=mask)
     left = uv_o[:, 0] < rgb.shape[1] // 2
     assert np.all(uv_m[:, 0] < rgb.shape[1] // 2 + 1) and abs(len(uv_m) - left.sum()) <= 0.02 * left.sum()
+
+
+def test_a_maps_matches_do_not_depend_on_what_drew_from_opencvs_random_numbers_before():
+    """FLANN's randomized k-d trees draw from OpenCV's global RNG: two matchers of one map, built after different
+    draws, match alike (unseeded they did not, and a test passed or failed with the order of the tests)."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    fmap = SiftMap(rng.normal(size=(20000, 64)).astype(np.float32), np.arange(20000), rng.normal(size=(20000, 3)))
+    uv = rng.uniform(0, 100, (2000, 2))
+    desc = (fmap.descriptors_MD[rng.integers(0, 20000, 2000)] + rng.normal(0, 0.7, (2000, 64))).astype(np.float32)
+    got = []
+    for draws in (1, 7):
+        for _ in range(draws):
+            cv2.randu(np.zeros((50, 50), np.float32), 0, 1)
+        m = MapMatcher(fmap).match_features(uv, desc)
+        got.append((m["feature_idx_N"], m["point_ids_N"]))
+    assert len(got[0][0]) > 100
+    assert np.array_equal(got[0][0], got[1][0]) and np.array_equal(got[0][1], got[1][1])

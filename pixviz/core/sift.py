@@ -106,6 +106,9 @@ class MapMatcher:
         self.conf = conf
         self._flann = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": conf.flann_checks})
         self._flann.add([np.ascontiguousarray(sift_map.descriptors_MD, np.float32)])
+        # FLANN's randomized k-d trees draw from OpenCV's global RNG: seeded, so that a map's matches do not depend
+        # on what ran before in the process (they did: a test passed or failed with the order of the tests).
+        cv2.setRNGSeed(0)
         self._flann.train()
 
     def match_features(self, uv_N2: np.ndarray, desc_ND: np.ndarray, *, extract_ms: float = 0.0,
