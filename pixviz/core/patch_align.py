@@ -4,8 +4,8 @@ XFeat's keypoints are about half a pixel off where SIFT's are a fifth (docs/guid
 follows that residual. Given a point's 3D position and an observation of it in a posed source view, the source
 patch around the observation is warped into the destination view by the homography of the plane through the point
 that faces the source camera, then slid over the destination image around the keypoint: the normalized cross-
-correlation's peak (sub-pixel by a parabola per axis) is where the source observation lies in the destination
-view. The map's observations are aligned to one observation of their point this way before it is triangulated again
+correlation's peak, refined by Gauss-Newton on the patch's position, is where the source observation lies in the
+destination view. The map's observations are aligned to one observation of their point this way before it is triangulated again
 (:mod:`pixviz.core.feature_map`); a query's matches to their point's nearest observation, the query's pose taken
 from a first PnP (:class:`pixviz.core.localizer.Localizer`). Any camera model: pixels go through pycolmap's
 ``cam_from_img`` / ``img_from_cam``; positions in the COLMAP convention (pixel centres at +0.5).
@@ -36,19 +36,19 @@ def _grid(half: int) -> np.ndarray:
     return np.stack(np.meshgrid(r, r), -1).reshape(-1, 2)  # row-major: x fastest
 
 
+_REMAP_ROWS = 32767  # OpenCV's remap takes maps of fewer than 2**15 rows
+
+
 def _sample(gray_HW: np.ndarray, px_NP2: np.ndarray, side: int) -> np.ndarray:
     """``(N, side, side)`` of ``gray_HW`` bilinearly at COLMAP-convention positions ``px_NP2`` (``P = side**2``)."""
     n = len(px_NP2)
     if not n:
         return np.zeros((0, side, side), np.float32)
     m = (px_NP2.reshape(n * side, side, 2) - 0.5).astype(np.float32)
-    rows = (_REMAP_ROWS // side) * side  # OpenCV's remap takes maps of fewer than 2**15 rows
+    rows = (_REMAP_ROWS // side) * side
     out = np.concatenate([cv2.remap(gray_HW, m[a:a + rows, :, 0], m[a:a + rows, :, 1], cv2.INTER_LINEAR,
                                     borderMode=cv2.BORDER_REPLICATE) for a in range(0, len(m), rows)])
     return out.reshape(n, side, side).astype(np.float32, copy=False)
-
-
-_REMAP_ROWS = 32767
 
 
 def warp_patches(views, src_ids_N: np.ndarray, src_uv_N2: np.ndarray, X_N3: np.ndarray, dst_cam: pycolmap.Camera,
