@@ -123,7 +123,8 @@ def align_observations(scene, image_ids_M: np.ndarray, point_ids_M: np.ndarray, 
         m = master_M[rows]
         patches, _, valid = patch_align.warp_patches(train, image_ids_M[m], uv_M2[m], xyz_M3[m], train.camera(dst),
                                                      poses[int(dst)], conf.half)
-        uv[rows], aligned_M[rows] = patch_align.align(train.gray(dst).astype(np.float32), uv_M2[rows], patches, valid, conf)
+        dst_gray = train.gray(dst).astype(np.float32)
+        uv[rows], aligned_M[rows] = patch_align.align(dst_gray, uv_M2[rows], patches, valid, conf)
     return uv, _triangulate_again(train, groups, image_ids_M, uv, aligned_M, xyz_M3, max_reproj_error)
 
 

@@ -5,10 +5,10 @@ follows that residual. Given a point's 3D position and an observation of it in a
 patch around the observation is warped into the destination view by the homography of the plane through the point
 that faces the source camera, then slid over the destination image around the keypoint: the normalized cross-
 correlation's peak, refined by Gauss-Newton on the patch's position, is where the source observation lies in the
-destination view. The map's observations are aligned to one observation of their point this way before it is triangulated again
-(:mod:`pixviz.core.feature_map`); a query's matches to their point's nearest observation, the query's pose taken
-from a first PnP (:class:`pixviz.core.localizer.Localizer`). Any camera model: pixels go through pycolmap's
-``cam_from_img`` / ``img_from_cam``; positions in the COLMAP convention (pixel centres at +0.5).
+destination view. The map's observations are aligned to one observation of their point this way before it is
+triangulated again (:mod:`pixviz.core.feature_map`); a query's matches to their point's nearest observation, the
+query's pose taken from a first PnP (:class:`pixviz.core.localizer.Localizer`). Any camera model: pixels go through
+pycolmap's ``cam_from_img`` / ``img_from_cam``; positions in the COLMAP convention (pixel centres at +0.5).
 """
 
 from __future__ import annotations
@@ -171,7 +171,11 @@ FLAT_STD = 2.0  # grey levels: a patch flatter than this has no position to find
 
 def to_gray(rgb_HW3: np.ndarray) -> np.ndarray:
     """The image as float32 grey levels (what the patches are cut from)."""
-    return cv2.cvtColor(np.ascontiguousarray(rgb_HW3), cv2.COLOR_RGB2GRAY).astype(np.float32)
+    return _gray_u8(rgb_HW3).astype(np.float32)
+
+
+def _gray_u8(rgb_HW3: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor(np.ascontiguousarray(rgb_HW3), cv2.COLOR_RGB2GRAY)
 
 
 class TrainImages:
@@ -190,7 +194,7 @@ class TrainImages:
     def gray(self, image_id) -> np.ndarray:
         i = int(image_id)
         if i not in self._u8:
-            self._u8[i] = cv2.cvtColor(np.ascontiguousarray(self.scene.load_rgb(self.names[i])), cv2.COLOR_RGB2GRAY)
+            self._u8[i] = _gray_u8(self.scene.load_rgb(self.names[i]))
         return self._u8[i]
 
 

@@ -128,9 +128,8 @@ TABLE: dict[str, StrategyInfo] = {s.name: s for s in (
                  "matched", ("guided_threshold", "guided_max_kps", "guided_extract", *_GUIDED_READS), _guided_label,
                  heat_filter=True, ablation=True),
     StrategyInfo(XFEAT, "XFeat keypoints matched to the scene's XFeat map (no network): the learned analogue of sift",
-                 "matched", ("xfeat_height", "xfeat_align"), lambda s: f"xfeat{_unaligned(s)} h={s.xfeat_height or 'auto'}",
-                 features="xfeat",
-                 ablation=True),
+                 "matched", ("xfeat_height", "xfeat_align"),
+                 lambda s: f"xfeat{_unaligned(s)} h={s.xfeat_height or 'auto'}", features="xfeat", ablation=True),
     StrategyInfo(XFEAT_REL, "NMS maxima of XFeat's own reliability map, top K (no threshold): the heatmap head's "
                  "control", "backbone", ("nms", "max_kps"), lambda s: f"xfeat_rel nms={s.nms} K={s.max_kps}"),
 )}
