@@ -34,6 +34,7 @@ from pixviz.core.backbone import fingerprint
 from pixviz.core.sift import SiftMap
 from pixviz.core.xfeat import XFeatExtractor, detect, mutual_nearest
 from pixviz.data import feature_cache
+from pixviz.data.geometry import triangulate_dlt
 from pixviz.data.sfm import MapConfig, epipolar_inliers, feature_pairs, triangulate_features
 from pixviz.util import progress
 from pixviz.util.atomic_io import atomic_write
@@ -145,16 +146,15 @@ def _triangulate_again(train: patch_align.TrainImages, groups: list[np.ndarray],
         if len(k) < 2:
             continue
         P_K34 = np.array([P[int(i)] for i in image_ids_M[k]])
-        A = np.concatenate([ray_M2[k, :1] * P_K34[:, 2] - P_K34[:, 0], ray_M2[k, 1:] * P_K34[:, 2] - P_K34[:, 1]])
-        X = np.linalg.svd(A)[2][-1]
-        if abs(X[3]) < 1e-12:
+        X = triangulate_dlt(P_K34[None], ray_M2[k][None])[0]
+        if not np.isfinite(X).all():
             continue
-        x_K3 = np.einsum("kij,j->ki", P_K34, X / X[3])
+        x_K3 = np.einsum("kij,j->ki", P_K34, np.append(X, 1.0))
         if (x_K3[:, 2] <= 0).any():
             continue
         err = np.linalg.norm(x_K3[:, :2] / x_K3[:, 2:] - ray_M2[k], axis=1) * focal_M[k]
         if np.median(err) < max_reproj_error:
-            out[g] = X[:3] / X[3]
+            out[g] = X
     return out
 
 

@@ -6,6 +6,7 @@ The network runs once per image; re-selection and re-running PnP with other sett
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from pathlib import Path
@@ -14,14 +15,16 @@ import numpy as np
 import pycolmap
 
 from pixviz.core.backbone import XFeatBackbone
+from pixviz.core.cell_align import align_cells
 from pixviz.core.guided import CandidateIndex, heat_mask, match_guided, median_prior_error, radius
-from pixviz.core.patch_align import MapObservations, to_gray
+from pixviz.core.patch_align import MapObservations, TrainImages, to_gray
 from pixviz.core.pnp import MIN_POINTS, PnPConfig, solve
 from pixviz.core.prediction import Prediction
-from pixviz.core.result import GUIDED_COUNTS, QueryGT, QueryResult, failed_result, solved_result
+from pixviz.core.result import CELL_ALIGN, GUIDED_COUNTS, QueryGT, QueryResult, failed_result, solved_result
 from pixviz.core.selection import SelectConfig, select
 from pixviz.core.sift import MapMatcher, SiftMatcher, load_sift_map
-from pixviz.core.strategies import TABLE, available, features_of, pnp_for
+from pixviz.core.strategies import KEYPOINT_PX, TABLE, available, features_of, pnp_for
+from pixviz.data.geometry import project
 from pixviz.data.images import ImageReadError
 from pixviz.data.sfm import DATABASE_NAME
 from pixviz.util.cpu_threads import ForwardThreads, quiet_blas
@@ -59,6 +62,7 @@ def localize_prediction(pred: Prediction, camera: pycolmap.Camera, sel: SelectCo
 
 _DEFAULT_SELECT = SelectConfig()
 THREADS_EVERY = 10
+MIN_ALIGNED = 12  # cells found in the train views, below which a query keeps its first pose
 
 
 def _feature_key(name: str, sel: SelectConfig) -> tuple:
@@ -68,6 +72,18 @@ def _feature_key(name: str, sel: SelectConfig) -> tuple:
         return name, sel.sift_max_size, sel.sift_first_octave, sel.sift_extractor, None
     return (name, sel.sift_max_size, sel.sift_first_octave, sel.guided_extractor,
             float(sel.guided_threshold) if sel.extracts_kept_only else None)
+
+
+def _explains(aligned: QueryResult, first: QueryResult, camera: pycolmap.Camera) -> bool:
+    """Whether the aligned pose rests on >= MIN_ALIGNED cells and still explains the network's coordinates: at the
+    first PnP's threshold, at least half as many of them as the first pose did (with few first inliers, cells
+    aligned by a wrong pose can agree on a wronger one)."""
+    if aligned.pose is None or aligned.n_inliers < MIN_ALIGNED:
+        return False
+    uv_N2, _ = project(camera, aligned.pose, first.xyz_N3)
+    with np.errstate(invalid="ignore"):
+        explained = np.linalg.norm(uv_N2 - first.uv_N2, axis=1) <= first.pnp.reproj_threshold
+    return 2 * int(explained.sum()) >= first.n_inliers
 
 
 class Localizer:
@@ -102,6 +118,7 @@ class Localizer:
         self._xfeat: dict[int, object] = {}  # height -> XFeatExtractor
         self._xfeat_matchers: dict[int, MapMatcher] = {}  # height -> the XFeat map's matcher (its .map)
         self._map_observations: dict[int, MapObservations] = {}  # height -> the XFeat map's, to align matches to
+        self._train_images: TrainImages | None = None
         quiet_blas()  # numpy's spinning BLAS threads slowed the next CPU forward 2-3x (see quiet_blas)
 
     @property
@@ -157,7 +174,8 @@ class Localizer:
             if family == "matched":
                 return self._localize_guided(name, sel, pnp)
             pred = self.prediction(name)
-            return localize_prediction(pred, self.scene.camera(name), sel, pnp, name=name, gt=self.ground_truth(name))
+            r = localize_prediction(pred, self.scene.camera(name), sel, pnp, name=name, gt=self.ground_truth(name))
+            return self.cells_aligned(name, sel, pnp, r) if sel.cell_align and r.pose is not None else r
         except ImageReadError as e:
             return self._failed(name, sel, pnp, f"unreadable image ({e.message})")
         except PixvizError:
@@ -323,16 +341,52 @@ class Localizer:
         first = solve(m.uv_N2, m.xyz_N3, self.scene.camera(name), pnp_for(sel.strategy, pnp))
         if first.pose is None:
             return m.uv_N2, (time.perf_counter() - t0) * 1e3
-        gt = self.ground_truth(name)
-        rgb = gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name)
         uv = self._observations(self.xfeat_height(sel)).align(
-            to_gray(rgb), self.scene.camera(name), first.pose, m.uv_N2, m.xyz_N3, m.point_ids_N)
+            self._query_gray(name), self.scene.camera(name), first.pose, m.uv_N2, m.xyz_N3, m.point_ids_N)
         return uv, (time.perf_counter() - t0) * 1e3
 
     def _observations(self, height: int) -> MapObservations:
         if height not in self._map_observations:
-            self._map_observations[height] = MapObservations(self.scene, self.xfeat_matcher(height).map)
+            self._map_observations[height] = MapObservations(self.scene, self.xfeat_matcher(height).map,
+                                                             train=self.train_images)
         return self._map_observations[height]
+
+    @property
+    def train_images(self) -> TrainImages:
+        """The scene's train images (grey levels read on first use), which the alignments search."""
+        if self._train_images is None:
+            self._train_images = TrainImages(self.scene)
+        return self._train_images
+
+    def _query_gray(self, name: str) -> np.ndarray:
+        gt = self.ground_truth(name)
+        return to_gray(gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name))
+
+    def cells_aligned(self, name: str, sel: SelectConfig, pnp: PnPConfig, first: QueryResult) -> QueryResult:
+        """``first``'s inlier cells found in the train views (:mod:`pixviz.core.cell_align`), PnP again on every
+        cell at the keypoints' threshold (unless the settings give one); ``first`` itself where fewer than
+        :data:`MIN_ALIGNED` align. The ``align`` stage's ms include the first PnP."""
+        t0 = time.perf_counter()
+        k = np.flatnonzero(first.inlier_mask_N)
+        xyz = first.xyz_N3.copy()
+        camera = self.scene.camera(name)
+        xyz[k], aligned = align_cells(self.train_images, self._query_gray(name), camera, first.pose,
+                                      first.uv_N2[k], first.xyz_N3[k])
+        counts = {"first_inliers": len(k), "aligned": int(aligned.sum())}
+        if counts["aligned"] < MIN_ALIGNED:
+            first.diagnostics[CELL_ALIGN] = {**counts, "used": False}
+            return first
+        ms = first.timings["pnp"] + (time.perf_counter() - t0) * 1e3
+        final = pnp if pnp.reproj_threshold > 0 else dataclasses.replace(pnp, reproj_threshold=KEYPOINT_PX)
+        r = solved_result(name, sel, final, camera=camera, gt=self.ground_truth(name), cells_N=first.cells_N,
+                          uv_N2=first.uv_N2, xyz_N3=xyz, scores_N=first.scores_N,
+                          timings={"network": first.timings["network"], "select": first.timings["select"] + ms,
+                                   "align": ms})
+        if not _explains(r, first, camera):
+            first.diagnostics[CELL_ALIGN] = {**counts, "used": False}
+            return first
+        r.diagnostics[CELL_ALIGN] = {**counts, "used": True}
+        return r
 
     def _localize_sift(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
         m = self.sift_matches(name, sel)

@@ -202,9 +202,9 @@ class MapObservations:
     """A map's observations (a :class:`pixviz.core.sift.SiftMap` with ``image_ids_M`` and ``uv_M2``), to align a
     query's matches to: each match to its point's observation whose camera is nearest the query's first pose."""
 
-    def __init__(self, scene, fmap, conf: AlignConfig = AlignConfig()) -> None:
+    def __init__(self, scene, fmap, conf: AlignConfig = AlignConfig(), *, train: TrainImages | None = None) -> None:
         self.conf = conf
-        self.train = TrainImages(scene)
+        self.train = train or TrainImages(scene)  # (a localizer shares its own: the images are read once)
         self.usable = fmap.image_ids_M is not None and fmap.uv_M2 is not None
         if not self.usable:
             return

@@ -18,6 +18,9 @@ from pixviz.data.geometry import Pose, pose_error, unproject
 # The results.jsonl field holding the matched strategies' counts (features, keypoints, kept, with candidates,
 # matches, radius): named after the strategy, as it always was.
 GUIDED_COUNTS = strategies.GUIDED
+# The network strategies' cell alignment (pixviz.core.cell_align): the first pose's inliers, how many of them the
+# train views placed, and whether the final pose rests on them.
+CELL_ALIGN = "cell_align"
 # The matched strategies' own stages in ``QueryResult.timings``, in order (their sum is ``select``): SIFT's extraction;
 # XFeat's own forward and its keypoints; the heatmap filter, the candidates, the matching; XFeat's matches aligned.
 MATCHING_STAGES = ("extract", "xfeat", "keypoints", "filter", "candidates", "match", "align")

@@ -74,6 +74,9 @@ class SelectConfig:
                 "backbone, whose forward then gives the features; else 480)"})
     guided_descriptors: Literal["mean", "all"] = field(default="mean", metadata={
         "help": "a map point's descriptor for guided matching: its observations' mean, or each observation's"})
+    cell_align: bool = field(default=True, metadata={
+        "help": "the network's strategies: the cells that fit a first pose found in the train views nearest it "
+                "(warped-patch correlation), their points triangulated there, then PnP again"})
     xfeat_align: bool = field(default=True, metadata={
         "help": "XFeat's matches moved to where their map point's nearest observation correlates best (its patch "
                 "warped by a first pose), then PnP again"})

@@ -99,6 +99,10 @@ def _guided_label(s) -> str:
 
 
 def _unaligned(s) -> str:
+    """" unaligned" where the strategy aligns its correspondences by patches (the cells, or XFeat's matches) and the
+    setting says not to."""
+    if TABLE[s.strategy].family in ("heatmap", "backbone"):
+        return "" if s.cell_align else " unaligned"
     return " unaligned" if features_of(s) == "xfeat" and not s.xfeat_align else ""
 
 
@@ -106,15 +110,18 @@ _GUIDED_READS = ("guided_features", "guided_descriptors", "guided_extractor", "x
                  *_SIFT_READS)
 TABLE: dict[str, StrategyInfo] = {s.name: s for s in (
     StrategyInfo(PIXSELECT, "NMS maxima with score >= threshold, at most K (the method)", "heatmap",
-                 ("threshold", "nms", "max_kps"), lambda s: f"pixselect T={s.threshold} nms={s.nms} K={s.max_kps}"),
+                 ("threshold", "nms", "max_kps", "cell_align"),
+                 lambda s: f"pixselect{_unaligned(s)} T={s.threshold} nms={s.nms} K={s.max_kps}"),
     StrategyInfo(HIGH, "top K NMS maxima with score > 0.7 (paper's set 1)", "heatmap",
-                 ("nms", "max_kps", "high_threshold"), lambda s: f"high >{s.high_threshold} K={s.max_kps}"),
+                 ("nms", "max_kps", "high_threshold", "cell_align"),
+                 lambda s: f"high{_unaligned(s)} >{s.high_threshold} K={s.max_kps}"),
     StrategyInfo(LOW, "K NMS-suppressed cells with scores around 0.4 (paper's set 2)", "heatmap",
-                 ("nms", "max_kps", "low_score", "low_band", "seed"), lambda s: f"low ~{s.low_score} K={s.max_kps}"),
-    StrategyInfo(DENSE, "a uniform grid of 4800 cells (what DSAC*/ACE use)", "heatmap", ("dense_count",),
-                 lambda s: f"dense {s.dense_count}"),
-    StrategyInfo(RANDOM, "K random cells (a control)", "heatmap", ("max_kps", "seed"),
-                 lambda s: f"random K={s.max_kps}"),
+                 ("nms", "max_kps", "low_score", "low_band", "seed", "cell_align"),
+                 lambda s: f"low{_unaligned(s)} ~{s.low_score} K={s.max_kps}"),
+    StrategyInfo(DENSE, "a uniform grid of 4800 cells (what DSAC*/ACE use)", "heatmap", ("dense_count", "cell_align"),
+                 lambda s: f"dense{_unaligned(s)} {s.dense_count}"),
+    StrategyInfo(RANDOM, "K random cells (a control)", "heatmap", ("max_kps", "seed", "cell_align"),
+                 lambda s: f"random{_unaligned(s)} K={s.max_kps}"),
     StrategyInfo(SIFT, "SIFT matched to the map's descriptors (no network)", "classical", ("sift_extractor", *_SIFT_READS),
                  lambda s: "SIFT matched to the map"),
     StrategyInfo(GUIDED, "keypoints (SIFT's or XFeat's) the heatmap keeps, matched to map points near their predicted "
@@ -131,7 +138,8 @@ TABLE: dict[str, StrategyInfo] = {s.name: s for s in (
                  "matched", ("xfeat_height", "xfeat_align"),
                  lambda s: f"xfeat{_unaligned(s)} h={s.xfeat_height or 'auto'}", features="xfeat", ablation=True),
     StrategyInfo(XFEAT_REL, "NMS maxima of XFeat's own reliability map, top K (no threshold): the heatmap head's "
-                 "control", "backbone", ("nms", "max_kps"), lambda s: f"xfeat_rel nms={s.nms} K={s.max_kps}"),
+                 "control", "backbone", ("nms", "max_kps", "cell_align"),
+                 lambda s: f"xfeat_rel{_unaligned(s)} nms={s.nms} K={s.max_kps}"),
 )}
 STRATEGIES: tuple[str, ...] = tuple(TABLE)
 

@@ -151,6 +151,17 @@ def unproject(camera: pycolmap.Camera, pose: Pose, uv_N2: np.ndarray, depth_N: n
     return pose.inverse().transform(X_cam)
 
 
+def triangulate_dlt(P_NK34: np.ndarray, ray_NK2: np.ndarray) -> np.ndarray:
+    """Linear (DLT) triangulation of N points, each from K views: their world-to-camera ``[R | t]`` and the
+    normalized image coordinates of the point in each (``cam_from_img``). NaN where the solution is at infinity."""
+    P, x = np.asarray(P_NK34, np.float64), np.asarray(ray_NK2, np.float64)
+    A = np.concatenate([x[..., :1] * P[:, :, 2] - P[:, :, 0], x[..., 1:] * P[:, :, 2] - P[:, :, 1]], axis=1)
+    X = np.linalg.svd(A)[2][:, -1]
+    w = X[:, 3:]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(np.abs(w) > 1e-12, X[:, :3] / w, np.nan)
+
+
 def calibration_matrix(camera: pycolmap.Camera) -> np.ndarray:
     """The 3x3 K of a perspective COLMAP camera (pixel centres at +0.5)."""
     return np.asarray(camera.calibration_matrix(), dtype=np.float64)

@@ -4,7 +4,8 @@
 - ``network_ms``: forward time per network config at 240 and 480 px input height (random weights: the
   time does not depend on them).
 - ``localize_ms_per_query``: end to end (network, selection, PnP, and the evaluation against GT) on a scene's
-  test images with a checkpoint; ``query_ms``: a query alone (decode, network, selection, PnP).
+  test images with a checkpoint; ``query_ms``: a query alone (decode, network, selection, PnP, the cells aligned
+  to the train views, PnP again); ``query_ms_unaligned``: the same without the alignment.
 - ``reselect_ms``: the viewer's re-selection: a new threshold on cached network outputs (selection + PnP).
 
 The figures that matter are ratios within one run (dense-4800 PnP over 200-selected PnP: the paper reports
@@ -116,7 +117,7 @@ def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -
     sel, pnp = SelectConfig(), PnPConfig()
     loc.prediction(names[0])  # warm-up
     loc._cache.clear()
-    total, reselect, network, dense_pnp, sel_pnp, query = [], [], [], [], [], []
+    total, reselect, network, dense_pnp, sel_pnp, query, query_unaligned = [], [], [], [], [], [], []
     for name in progress.bar(names, desc="bench: localize", unit="img"):
         t0 = time.perf_counter()
         r = loc.localize(name, sel, pnp)
@@ -134,13 +135,17 @@ def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -
         t0 = time.perf_counter()
         from pixviz.core.inference import predict  # lazy: pixviz.core.inference costs 2.5 s at import (measured)
 
-        localize_prediction(predict(loc.model, scene.load_rgb(name), device=loc.device), cam, sel, pnp)
+        first = localize_prediction(predict(loc.model, scene.load_rgb(name), device=loc.device), cam, sel, pnp)
+        query_unaligned.append((time.perf_counter() - t0) * 1e3)
+        if first.pose is not None:  # the cells found in the train views (pixviz.core.cell_align), PnP again
+            loc.cells_aligned(name, sel, pnp, first)
         query.append((time.perf_counter() - t0) * 1e3)
     matching = bench_matching(loc, names)
     return {
         "scene": str(scene_dir), "checkpoint": str(ckpt), "n_queries": len(names), "matching": matching,
         "localize_ms_per_query": float(np.median(total)),
         "query_ms": float(np.median(query)),
+        "query_ms_unaligned": float(np.median(query_unaligned)),
         "network_ms_per_query": float(np.median(network)),
         "reselect_ms": float(np.median(reselect)),
         "pnp_ms_pixselect": float(np.median(sel_pnp)),
@@ -225,8 +230,10 @@ def format_report(b: dict[str, Any]) -> str:
         lines += [f"localize ({loc['n_queries']} queries of {loc['scene']}):",
                   f"  end to end {loc['localize_ms_per_query']:.1f} ms/query (network {loc['network_ms_per_query']:.1f}), "
                   f"with the evaluation",
-                  f"  a query alone (decode, network, selection, PnP) {loc['query_ms']:.1f} ms: "
+                  f"  a query alone (decode, network, selection, PnP, the cells aligned, PnP) {loc['query_ms']:.1f} ms: "
                   f"{1000 / loc['query_ms']:.1f} queries/s",
+                  f"  the same without the cells aligned {loc['query_ms_unaligned']:.1f} ms: "
+                  f"{1000 / loc['query_ms_unaligned']:.1f} queries/s",
                   f"  re-selection on cached outputs {loc['reselect_ms']:.2f} ms",
                   f"  PnP: pixselect {loc['pnp_ms_pixselect']:.2f} ms, dense {loc['pnp_ms_dense']:.2f} ms "
                   f"({loc['pnp_ms_dense'] / max(loc['pnp_ms_pixselect'], 1e-9):.1f}x)"]

@@ -15,7 +15,8 @@ from pixviz.viewer.compute import Settings
 
 # The selection settings that have a control and that a strategy may or may not read (TABLE[...].reads).
 _SELECTION_FIELDS = ("threshold", "nms", "max_kps", "guided_threshold", "guided_max_kps", "guided_radius",
-                     "guided_ratio", "guided_candidates", "guided_extract", "guided_features", "xfeat_align")
+                     "guided_ratio", "guided_candidates", "guided_extract", "guided_features", "xfeat_align",
+                     "cell_align")
 
 
 
@@ -74,9 +75,14 @@ class SettingsControls:
         self.xfeat_align = gui.add_checkbox("xfeat: align", initial_value=bool(s.xfeat_align),
                                             hint="XFeat's matches moved onto their map points' nearest observations "
                                                  "(patches warped by a first pose), then PnP again")
+        self.cell_align = gui.add_checkbox("cells: align", initial_value=bool(s.cell_align),
+                                           hint="the cells that fit a first pose found in the nearest train views "
+                                                "(patches warped by that pose), their points triangulated there, "
+                                                "then PnP again")
         self.handles = [self.strategy, self.threshold, self.nms, self.max_kps, self.pnp, self.reproj, self.iterations,
                         self.guided_threshold, self.guided_max_kps, self.guided_radius, self.guided_ratio,
-                        self.guided_candidates, self.guided_extract, self.guided_features, self.xfeat_align]
+                        self.guided_candidates, self.guided_extract, self.guided_features, self.xfeat_align,
+                        self.cell_align]
         if on_change is not None:
             self.on_update(on_change)
         self.strategy.on_update(lambda _e: self._enable())
@@ -94,7 +100,8 @@ class SettingsControls:
                 "guided_threshold": self.guided_threshold, "guided_max_kps": self.guided_max_kps,
                 "guided_radius": self.guided_radius, "guided_ratio": self.guided_ratio,
                 "guided_candidates": self.guided_candidates, "guided_extract": self.guided_extract,
-                "guided_features": self.guided_features, "xfeat_align": self.xfeat_align}
+                "guided_features": self.guided_features, "xfeat_align": self.xfeat_align,
+                "cell_align": self.cell_align}
 
     def _enable(self) -> None:
         reads = TABLE[self.strategy.value].reads
@@ -114,7 +121,8 @@ class SettingsControls:
                                   guided_candidates=int(self.guided_candidates.value),
                                   guided_extract=str(self.guided_extract.value),
                                   guided_features=str(self.guided_features.value),
-                                  xfeat_align=bool(self.xfeat_align.value))
+                                  xfeat_align=bool(self.xfeat_align.value),
+                                  cell_align=bool(self.cell_align.value))
         pnp = dataclasses.replace(self._base.pnp, backend=str(self.pnp.value), reproj_threshold=float(self.reproj.value),
                                   iterations=int(self.iterations.value))
         return Settings(sel, pnp)

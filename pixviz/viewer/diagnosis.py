@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from pixviz.core.pnp import MIN_POINTS
-from pixviz.core.result import GUIDED_COUNTS, UNRELIABLE_CLASSES, QueryResult
+from pixviz.core.result import CELL_ALIGN, GUIDED_COUNTS, UNRELIABLE_CLASSES, QueryResult
 
 GOOD_T_REL = 0.01   # a query counts as localized within 1 % of the scene extent
 GOOD_R_DEG = 5.0
@@ -112,6 +112,11 @@ def diagnosis_markdown(results: dict[str, QueryResult | None], extent: float) ->
             " / ".join(str(r.diagnostics[GUIDED_COUNTS][k]) for k in ("keypoints", "kept", "with_candidates", "matches")
                        if k in r.diagnostics[GUIDED_COUNTS])
             if GUIDED_COUNTS in r.diagnostics else "-" for r in rs]))
+    if any(CELL_ALIGN in r.diagnostics for r in rs):
+        rows.append(("cells aligned / first inliers", [
+            f"{r.diagnostics[CELL_ALIGN]['aligned']} / {r.diagnostics[CELL_ALIGN]['first_inliers']}"
+            + ("" if r.diagnostics[CELL_ALIGN]["used"] else " (too few: first pose kept)")
+            if CELL_ALIGN in r.diagnostics else "-" for r in rs]))
     rows.append(("ms select / PnP", [f"{r.timings.get('select', 0):.1f} / {r.timings.get('pnp', 0):.1f}" for r in rs]))
     head = "| | " + " | ".join(labels) + " |\n|---|" + "---|" * len(labels) + "\n"
     body = "".join(f"| {k} | " + " | ".join(v) + " |\n" for k, v in rows)
