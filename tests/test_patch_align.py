@@ -132,10 +132,12 @@ def test_map_observations_align_each_match_to_its_points_nearest_observation(vie
     assert np.median(np.linalg.norm(got[:-1] - uv_dst[:-1], axis=1)) < 0.2
 
 
-def test_more_patches_than_opencvs_remap_takes_in_one_map_are_sampled_alike():
-    """OpenCV's remap takes maps of fewer than 2**15 rows: 2000 windows of 21 px are sampled in pieces."""
+@pytest.mark.parametrize("side", [21, 31])
+def test_more_patches_than_opencvs_remap_takes_in_one_map_are_sampled_alike(side):
+    """OpenCV's remap takes maps of fewer than SHRT_MAX = 32767 rows: 2000 windows are sampled in pieces (31 px
+    windows: 1057 of them make exactly SHRT_MAX rows, which remap refuses)."""
     gray = np.random.default_rng(2).uniform(0, 255, (60, 80)).astype(np.float32)
-    px = np.random.default_rng(3).uniform(2, 58, (2000, 21 * 21, 2))
-    whole = patch_align._sample(gray, px, 21)
-    assert whole.shape == (2000, 21, 21)
-    assert np.array_equal(whole[-5:], patch_align._sample(gray, px[-5:], 21))
+    px = np.random.default_rng(3).uniform(2, 58, (2000, side * side, 2))
+    whole = patch_align._sample(gray, px, side)
+    assert whole.shape == (2000, side, side)
+    assert np.array_equal(whole[-5:], patch_align._sample(gray, px[-5:], side))

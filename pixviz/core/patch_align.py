@@ -36,7 +36,7 @@ def _grid(half: int) -> np.ndarray:
     return np.stack(np.meshgrid(r, r), -1).reshape(-1, 2)  # row-major: x fastest
 
 
-_REMAP_ROWS = 32767  # OpenCV's remap takes maps of fewer than 2**15 rows
+_REMAP_ROWS = 32766  # OpenCV's remap takes maps of fewer than SHRT_MAX = 2**15 - 1 rows (31 x 1057 is SHRT_MAX)
 
 
 def _sample(gray_HW: np.ndarray, px_NP2: np.ndarray, side: int) -> np.ndarray:
