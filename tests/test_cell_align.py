@@ -24,7 +24,7 @@ X_TRUE = np.array([[x, y, 0.0] for x in np.linspace(-0.5, 0.5, 6) for y in np.li
 @pytest.fixture(scope="module")
 def plane():
     """The query's grey levels, the train views (as TrainImages gives them), the cells' pixels in the query and
-    their predicted points: the true ones moved across the query's rays by 0.1 (about 4.5 px)."""
+    their predicted points: the true ones moved across the query's rays by 0.1 (about 4.5 px) and along them by 0.1."""
     train = Views({i: (p, render(p)) for i, p in TRAIN.items()})
     uv, _ = project(CAMERA, QUERY, X_TRUE)
     rng = np.random.default_rng(0)
@@ -32,7 +32,7 @@ def plane():
     ray /= np.linalg.norm(ray, axis=1, keepdims=True)
     side = rng.normal(size=X_TRUE.shape)
     side -= (side * ray).sum(1, keepdims=True) * ray
-    predicted = X_TRUE + 0.1 * side / np.linalg.norm(side, axis=1, keepdims=True)
+    predicted = X_TRUE + 0.1 * side / np.linalg.norm(side, axis=1, keepdims=True) + 0.1 * ray
     return render(QUERY), train, uv, predicted
 
 
@@ -42,7 +42,7 @@ def test_cells_moved_across_their_rays_are_placed_back_by_the_train_views(plane)
     before = np.linalg.norm(predicted - X_TRUE, axis=1)
     after = np.linalg.norm(xyz - X_TRUE, axis=1)
     assert ok.mean() > 0.9
-    assert np.median(before) == pytest.approx(0.1)
+    assert np.median(before) == pytest.approx(0.1 * np.sqrt(2))
     assert np.median(after[ok]) < 0.01  # triangulated from two views: the depth is theirs too
     assert np.array_equal(xyz[~ok], predicted[~ok])
 

@@ -63,6 +63,7 @@ def localize_prediction(pred: Prediction, camera: pycolmap.Camera, sel: SelectCo
 _DEFAULT_SELECT = SelectConfig()
 THREADS_EVERY = 10
 MIN_ALIGNED = 12  # cells found in the train views, below which a query keeps its first pose
+MAX_ALIGNED = 400  # first inliers searched in the train views at most (dense's 1000-2000 took 0.6-1.2 s a query)
 
 
 def _feature_key(name: str, sel: SelectConfig) -> tuple:
@@ -363,30 +364,30 @@ class Localizer:
         return to_gray(gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name))
 
     def cells_aligned(self, name: str, sel: SelectConfig, pnp: PnPConfig, first: QueryResult) -> QueryResult:
-        """``first``'s inlier cells found in the train views (:mod:`pixviz.core.cell_align`), PnP again on every
-        cell at the keypoints' threshold (unless the settings give one); ``first`` itself where fewer than
-        :data:`MIN_ALIGNED` align. The ``align`` stage's ms include the first PnP."""
+        """``first``'s inlier cells (the :data:`MAX_ALIGNED` best-scored) found in the train views
+        (:mod:`pixviz.core.cell_align`), then PnP again on every cell at the keypoints' threshold (unless the
+        settings give one). ``first`` itself where fewer than :data:`MIN_ALIGNED` align or the new pose does not
+        :func:`_explains` the network's coordinates. The ``align`` stage's ms include the first PnP."""
         t0 = time.perf_counter()
         k = np.flatnonzero(first.inlier_mask_N)
+        k = k[np.argsort(-first.scores_N[k], kind="stable")[:MAX_ALIGNED]]
         xyz = first.xyz_N3.copy()
         camera = self.scene.camera(name)
         xyz[k], aligned = align_cells(self.train_images, self._query_gray(name), camera, first.pose,
                                       first.uv_N2[k], first.xyz_N3[k])
-        counts = {"first_inliers": len(k), "aligned": int(aligned.sum())}
-        if counts["aligned"] < MIN_ALIGNED:
-            first.diagnostics[CELL_ALIGN] = {**counts, "used": False}
-            return first
-        ms = first.timings["pnp"] + (time.perf_counter() - t0) * 1e3
-        final = pnp if pnp.reproj_threshold > 0 else dataclasses.replace(pnp, reproj_threshold=KEYPOINT_PX)
-        r = solved_result(name, sel, final, camera=camera, gt=self.ground_truth(name), cells_N=first.cells_N,
-                          uv_N2=first.uv_N2, xyz_N3=xyz, scores_N=first.scores_N,
-                          timings={"network": first.timings["network"], "select": first.timings["select"] + ms,
-                                   "align": ms})
-        if not _explains(r, first, camera):
-            first.diagnostics[CELL_ALIGN] = {**counts, "used": False}
-            return first
-        r.diagnostics[CELL_ALIGN] = {**counts, "used": True}
-        return r
+        counts = {"first_inliers": first.n_inliers, "aligned": int(aligned.sum())}
+        r = None
+        if counts["aligned"] >= MIN_ALIGNED:
+            ms = first.timings["pnp"] + (time.perf_counter() - t0) * 1e3
+            final = pnp if pnp.reproj_threshold > 0 else dataclasses.replace(pnp, reproj_threshold=KEYPOINT_PX)
+            r = solved_result(name, sel, final, camera=camera, gt=self.ground_truth(name), cells_N=first.cells_N,
+                              uv_N2=first.uv_N2, xyz_N3=xyz, scores_N=first.scores_N,
+                              timings={"network": first.timings["network"], "select": first.timings["select"] + ms,
+                                       "align": ms})
+        used = r is not None and _explains(r, first, camera)
+        out = r if used else first
+        out.diagnostics[CELL_ALIGN] = {**counts, "used": used}
+        return out
 
     def _localize_sift(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
         m = self.sift_matches(name, sel)
