@@ -365,8 +365,8 @@ class Localizer:
 
     def cells_aligned(self, name: str, sel: SelectConfig, pnp: PnPConfig, first: QueryResult) -> QueryResult:
         """``first``'s inlier cells (the :data:`MAX_ALIGNED` best-scored) found in the train views
-        (:mod:`pixviz.core.cell_align`), then PnP again on every cell at the keypoints' threshold (unless the
-        settings give one). ``first`` itself where fewer than :data:`MIN_ALIGNED` align or the new pose does not
+        (:mod:`pixviz.core.cell_align`), then PnP again on those aligned, at the keypoints' threshold (unless the
+        settings give one; the other cells count as outliers). ``first`` itself where fewer than :data:`MIN_ALIGNED` align or the new pose does not
         :func:`_explains` the network's coordinates. The ``align`` stage's ms include the first PnP."""
         t0 = time.perf_counter()
         k = np.flatnonzero(first.inlier_mask_N)
@@ -380,8 +380,10 @@ class Localizer:
         if counts["aligned"] >= MIN_ALIGNED:
             ms = first.timings["pnp"] + (time.perf_counter() - t0) * 1e3
             final = pnp if pnp.reproj_threshold > 0 else dataclasses.replace(pnp, reproj_threshold=KEYPOINT_PX)
+            use = np.zeros(len(xyz), bool)
+            use[k[aligned]] = True
             r = solved_result(name, sel, final, camera=camera, gt=self.ground_truth(name), cells_N=first.cells_N,
-                              uv_N2=first.uv_N2, xyz_N3=xyz, scores_N=first.scores_N,
+                              uv_N2=first.uv_N2, xyz_N3=xyz, scores_N=first.scores_N, use_N=use,
                               timings={"network": first.timings["network"], "select": first.timings["select"] + ms,
                                        "align": ms})
         used = r is not None and _explains(r, first, camera)

@@ -159,16 +159,21 @@ def failed_result(name: str, sel: SelectConfig, pnp: PnPConfig, reason: str, *,
 
 def solved_result(name: str, sel: SelectConfig, pnp: PnPConfig, *, camera: pycolmap.Camera, gt: QueryGT,
                   cells_N: np.ndarray, uv_N2: np.ndarray, xyz_N3: np.ndarray, scores_N: np.ndarray,
-                  timings: dict[str, float], failure: str | None = None) -> QueryResult:
+                  timings: dict[str, float], failure: str | None = None,
+                  use_N: np.ndarray | None = None) -> QueryResult:
     """PnP on the correspondences (unless ``failure`` says why not), the errors against ``gt`` and the diagnosis.
 
     ``timings`` holds ``network`` and ``select`` (and any stage in between); ``pnp`` and ``total`` are added. The
     result holds the PnP settings used (a threshold of 0 filled in: :func:`pixviz.core.strategies.pnp_for`).
+    ``use_N``: PnP on these rows only (the others outliers; all rows are the result's).
     """
     pnp = strategies.pnp_for(sel.strategy, pnp)
     if failure is None:
-        r = solve(uv_N2, xyz_N3, camera, pnp)
-        status, pose, mask, t_pnp = r.status, r.pose, r.inlier_mask, r.ms
+        use = np.ones(len(uv_N2), bool) if use_N is None else np.asarray(use_N, bool)
+        r = solve(uv_N2[use], xyz_N3[use], camera, pnp)
+        mask = np.zeros(len(uv_N2), bool)
+        mask[use] = r.inlier_mask
+        status, pose, t_pnp = r.status, r.pose, r.ms
     else:
         status, pose, mask, t_pnp = f"failed: {failure}", None, np.zeros(len(uv_N2), bool), 0.0
     t_err, r_err = (pose_error(pose, gt.pose) if pose is not None and gt.pose is not None
