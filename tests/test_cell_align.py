@@ -93,7 +93,7 @@ def wall(tmp_path_factory):
 def test_the_localizer_aligns_the_cells_and_keeps_the_first_pose_where_alignment_cannot_be_trusted(wall):
     from pixviz.viewer.oracle import OracleLocalizer
 
-    loc = OracleLocalizer(wall, noise=0.06)  # about 2.5 px of scatter at the wall's depth
+    loc = OracleLocalizer(wall, noise=0.1)  # about 4 px of scatter at the wall's depth
     easy, hard = wall.test_names[:-1], wall.test_names[-1]  # the last query: 85% outliers, a random heatmap
     plain = [loc.localize(n, SelectConfig(cell_align=False), PnPConfig()) for n in easy]
     aligned = [loc.localize(n, SelectConfig(), PnPConfig()) for n in easy]
@@ -101,10 +101,26 @@ def test_the_localizer_aligns_the_cells_and_keeps_the_first_pose_where_alignment
     assert all(r.diagnostics[CELL_ALIGN]["used"] and "align" in r.timings for r in aligned)
     assert all(r.pnp.reproj_threshold == 4.0 for r in aligned)  # the keypoints' threshold: sub-pixel points
     assert np.median([r.t_err for r in aligned]) < 0.5 * np.median([r.t_err for r in plain])
-    # few first inliers: the aligned cells agreed on a pose far from it; the first pose is kept
+    # the hard query: too few of its first inliers align, and it keeps its first pose
     first = loc.localize(hard, SelectConfig(cell_align=False), PnPConfig())
     kept = loc.localize(hard, SelectConfig(), PnPConfig())
-    assert not kept.diagnostics[CELL_ALIGN]["used"]
+    assert not kept.diagnostics[CELL_ALIGN]["used"] and kept.diagnostics[CELL_ALIGN]["aligned"] < 12
     assert kept.t_err == first.t_err and "align" not in kept.timings
     assert label(SelectConfig(cell_align=False)).startswith("pixselect unaligned ")
     assert label(SelectConfig()).startswith("pixselect T=")
+
+
+def test_aligned_points_that_agree_on_a_pose_the_networks_coordinates_refute_are_not_used(wall, monkeypatch):
+    """Cells aligned consistently wrong (here: every point moved a unit sideways) give PnP a pose that fits them all;
+    it explains few of the network's coordinates, so the first pose stands."""
+    from pixviz.core import localizer
+    from pixviz.viewer.oracle import OracleLocalizer
+
+    loc = OracleLocalizer(wall, noise=0.01)
+    name = wall.test_names[0]
+    first = loc.localize(name, SelectConfig(cell_align=False), PnPConfig())
+    monkeypatch.setattr(localizer, "align_cells",
+                        lambda _t, _g, _c, _p, _uv, xyz: (xyz + (1.0, 0.0, 0.0), np.ones(len(xyz), bool)))
+    r = loc.localize(name, SelectConfig(), PnPConfig())
+    assert r.diagnostics[CELL_ALIGN] == {"first_inliers": first.n_inliers, "aligned": first.n_inliers, "used": False}
+    assert r.t_err == first.t_err < 0.1
