@@ -60,10 +60,9 @@ def nearest_views(train: TrainImages, pose: Pose, k: int) -> list[int]:
 
 def _peaks_in_view(query: _Query, train: TrainImages, view: int, gray_HW: np.ndarray, uv_N2: np.ndarray,
                    xyz_N3: np.ndarray, conf: CellAlignConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Where each cell's warped patch correlates best in ``view`` (its grey levels ``gray_HW``), to the
-    correlation's sub-pixel peak:
-    ``(position (N, 2), correlation (N,), patches (N, P, P))``, the correlation -1 where the cell falls outside the
-    view or its patch is flat."""
+    """Where each cell's warped patch correlates best in ``view`` (its grey levels ``gray_HW``), at the correlation's
+    sub-pixel peak: ``(position (N, 2), correlation (N,), patches (N, P, P))``; the correlation is -1 where the cell
+    falls outside the view or its patch is flat."""
     cam, margin = train.camera(view), conf.half + conf.search
     patches, centre, valid = warp_patches(query, np.zeros(len(uv_N2), np.int64), uv_N2, xyz_N3, cam,
                                           train.poses[view], conf.half)
