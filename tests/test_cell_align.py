@@ -99,6 +99,9 @@ def test_the_localizer_aligns_the_cells_and_keeps_the_first_pose_where_alignment
     aligned = [loc.localize(n, SelectConfig(), PnPConfig()) for n in easy]
     assert all(CELL_ALIGN not in r.diagnostics for r in plain)
     assert all(r.diagnostics[CELL_ALIGN]["used"] and "align" in r.timings for r in aligned)
+    assert all(r.diagnostics[CELL_ALIGN]["passes"] == 2 for r in aligned)
+    assert all(r.timings["total"] == pytest.approx(r.timings["network"] + r.timings["select"] + r.timings["pnp"])
+               for r in aligned)
     assert all(r.pnp.reproj_threshold == 4.0 for r in aligned)  # the keypoints' threshold: sub-pixel points
     assert np.median([r.t_err for r in aligned]) < 0.5 * np.median([r.t_err for r in plain])
     # the hard query: too few of its first inliers align, and it keeps its first pose
@@ -122,5 +125,6 @@ def test_aligned_points_that_agree_on_a_pose_the_networks_coordinates_refute_are
     monkeypatch.setattr(localizer, "align_cells",
                         lambda _t, _g, _c, _p, _uv, xyz: (xyz + (1.0, 0.0, 0.0), np.ones(len(xyz), bool)))
     r = loc.localize(name, SelectConfig(), PnPConfig())
-    assert r.diagnostics[CELL_ALIGN] == {"first_inliers": first.n_inliers, "aligned": first.n_inliers, "used": False}
+    assert r.diagnostics[CELL_ALIGN] == {"first_inliers": first.n_inliers, "aligned": first.n_inliers, "used": False,
+                                         "passes": 0}
     assert r.t_err == first.t_err < 0.1

@@ -63,7 +63,8 @@ def localize_prediction(pred: Prediction, camera: pycolmap.Camera, sel: SelectCo
 _DEFAULT_SELECT = SelectConfig()
 THREADS_EVERY = 10
 MIN_ALIGNED = 12  # cells found in the train views, below which a query keeps its first pose
-MAX_ALIGNED = 400  # first inliers searched in the train views at most (dense's 1000-2000 took 0.6-1.2 s a query)
+MAX_ALIGNED = 400  # first inliers searched in the train views at most: a bounded cost (dense has thousands)
+ALIGN_PASSES = 2  # the second from the aligned pose mends the tail of first poses too far off (docs/mapping.md)
 
 
 def _feature_key(name: str, sel: SelectConfig) -> tuple:
@@ -75,16 +76,20 @@ def _feature_key(name: str, sel: SelectConfig) -> tuple:
             float(sel.guided_threshold) if sel.extracts_kept_only else None)
 
 
+def _explained(pose, first: QueryResult, camera: pycolmap.Camera) -> np.ndarray:
+    """Which of the network's coordinates ``pose`` reprojects within the first PnP's threshold of their cells."""
+    uv_N2, _ = project(camera, pose, first.xyz_N3)
+    with np.errstate(invalid="ignore"):
+        return np.linalg.norm(uv_N2 - first.uv_N2, axis=1) <= first.pnp.reproj_threshold
+
+
 def _explains(aligned: QueryResult, first: QueryResult, camera: pycolmap.Camera) -> bool:
     """Whether the aligned pose rests on >= MIN_ALIGNED cells and still explains the network's coordinates: at the
     first PnP's threshold, at least half as many of them as the first pose did (with few first inliers, cells
     aligned by a wrong pose can agree on a wronger one)."""
     if aligned.pose is None or aligned.n_inliers < MIN_ALIGNED:
         return False
-    uv_N2, _ = project(camera, aligned.pose, first.xyz_N3)
-    with np.errstate(invalid="ignore"):
-        explained = np.linalg.norm(uv_N2 - first.uv_N2, axis=1) <= first.pnp.reproj_threshold
-    return 2 * int(explained.sum()) >= first.n_inliers
+    return 2 * int(_explained(aligned.pose, first, camera).sum()) >= first.n_inliers
 
 
 class Localizer:
@@ -366,30 +371,47 @@ class Localizer:
     def cells_aligned(self, name: str, sel: SelectConfig, pnp: PnPConfig, first: QueryResult) -> QueryResult:
         """``first``'s inlier cells (the :data:`MAX_ALIGNED` best-scored) found in the train views
         (:mod:`pixviz.core.cell_align`), then PnP again on those aligned, at the keypoints' threshold (unless the
-        settings give one; the other cells count as outliers). ``first`` itself where fewer than :data:`MIN_ALIGNED` align or the new pose does not
-        :func:`_explains` the network's coordinates. The ``align`` stage's ms include the first PnP."""
-        t0 = time.perf_counter()
-        k = np.flatnonzero(first.inlier_mask_N)
+        settings give one; the other cells count as outliers); :data:`ALIGN_PASSES` times, each pass's cells those
+        whose network coordinates the pose before explains. ``first`` itself where no pass's pose is to be trusted
+        (fewer than :data:`MIN_ALIGNED` align, or it fails :func:`_explains`). The ``align`` stage's ms include the
+        first PnP."""
+        t0, camera = time.perf_counter(), self.scene.camera(name)
+        gray, best, passes, kept = self._query_gray(name), None, 0, None
+        pose, inliers = first.pose, first.inlier_mask_N
+        for _ in range(ALIGN_PASSES):
+            r, counts = self._align_pass(name, sel, pnp, first, gray, pose, inliers)
+            kept = kept or counts  # the counts of the pass whose pose is kept (the first pass's when none is)
+            if r is None or not _explains(r, first, camera):
+                break
+            best, passes, kept = r, passes + 1, counts
+            pose, inliers = r.pose, _explained(r.pose, first, camera)
+        out = best or first
+        if best is not None:
+            ms = first.timings["pnp"] + (time.perf_counter() - t0) * 1e3 - out.timings["pnp"]  # (the last is pnp's)
+            out.timings.update(select=first.timings["select"] + ms, align=ms,
+                               total=first.timings["network"] + first.timings["select"] + ms + out.timings["pnp"])
+        out.diagnostics[CELL_ALIGN] = {**kept, "used": best is not None, "passes": passes}
+        return out
+
+    def _align_pass(self, name: str, sel: SelectConfig, pnp: PnPConfig, first: QueryResult, gray: np.ndarray,
+                    pose, inliers_N: np.ndarray) -> tuple[QueryResult | None, dict]:
+        """One pass of :meth:`cells_aligned` from ``pose`` on the cells ``inliers_N``: the result (None where fewer
+        than :data:`MIN_ALIGNED` align) and the counts."""
+        k = np.flatnonzero(inliers_N)
         k = k[np.argsort(-first.scores_N[k], kind="stable")[:MAX_ALIGNED]]
         xyz = first.xyz_N3.copy()
         camera = self.scene.camera(name)
-        xyz[k], aligned = align_cells(self.train_images, self._query_gray(name), camera, first.pose,
-                                      first.uv_N2[k], first.xyz_N3[k])
+        xyz[k], aligned = align_cells(self.train_images, gray, camera, pose, first.uv_N2[k], first.xyz_N3[k])
         counts = {"first_inliers": first.n_inliers, "aligned": int(aligned.sum())}
-        r = None
-        if counts["aligned"] >= MIN_ALIGNED:
-            ms = first.timings["pnp"] + (time.perf_counter() - t0) * 1e3
-            final = pnp if pnp.reproj_threshold > 0 else dataclasses.replace(pnp, reproj_threshold=KEYPOINT_PX)
-            use = np.zeros(len(xyz), bool)
-            use[k[aligned]] = True
-            r = solved_result(name, sel, final, camera=camera, gt=self.ground_truth(name), cells_N=first.cells_N,
-                              uv_N2=first.uv_N2, xyz_N3=xyz, scores_N=first.scores_N, use_N=use,
-                              timings={"network": first.timings["network"], "select": first.timings["select"] + ms,
-                                       "align": ms})
-        used = r is not None and _explains(r, first, camera)
-        out = r if used else first
-        out.diagnostics[CELL_ALIGN] = {**counts, "used": used}
-        return out
+        if counts["aligned"] < MIN_ALIGNED:
+            return None, counts
+        use = np.zeros(len(xyz), bool)
+        use[k[aligned]] = True
+        final = pnp if pnp.reproj_threshold > 0 else dataclasses.replace(pnp, reproj_threshold=KEYPOINT_PX)
+        r = solved_result(name, sel, final, camera=camera, gt=self.ground_truth(name), cells_N=first.cells_N,
+                          uv_N2=first.uv_N2, xyz_N3=xyz, scores_N=first.scores_N, use_N=use,
+                          timings={"network": first.timings["network"], "select": first.timings["select"]})
+        return r, counts
 
     def _localize_sift(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
         m = self.sift_matches(name, sel)
