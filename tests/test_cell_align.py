@@ -96,7 +96,7 @@ def test_the_localizer_aligns_the_cells_and_keeps_the_first_pose_where_alignment
     loc = OracleLocalizer(wall, noise=0.1)  # about 4 px of scatter at the wall's depth
     easy, hard = wall.test_names[:-1], wall.test_names[-1]  # the last query: 85% outliers, a random heatmap
     plain = [loc.localize(n, SelectConfig(cell_align=False), PnPConfig()) for n in easy]
-    aligned = [loc.localize(n, SelectConfig(), PnPConfig()) for n in easy]
+    aligned = [loc.localize(n, SelectConfig(cell_align_passes=2), PnPConfig()) for n in easy]
     assert all(CELL_ALIGN not in r.diagnostics for r in plain)
     assert all(r.diagnostics[CELL_ALIGN]["used"] and "align" in r.timings for r in aligned)
     assert all(r.diagnostics[CELL_ALIGN]["passes"] == 2 for r in aligned)

@@ -64,7 +64,6 @@ _DEFAULT_SELECT = SelectConfig()
 THREADS_EVERY = 10
 MIN_ALIGNED = 12  # cells found in the train views, below which a query keeps its first pose
 MAX_ALIGNED = 400  # first inliers searched in the train views at most: a bounded cost (dense has thousands)
-ALIGN_PASSES = 2  # the second from the aligned pose mends the tail of first poses too far off (docs/mapping.md)
 
 
 def _feature_key(name: str, sel: SelectConfig) -> tuple:
@@ -371,14 +370,14 @@ class Localizer:
     def cells_aligned(self, name: str, sel: SelectConfig, pnp: PnPConfig, first: QueryResult) -> QueryResult:
         """``first``'s inlier cells (the :data:`MAX_ALIGNED` best-scored) found in the train views
         (:mod:`pixviz.core.cell_align`), then PnP again on those aligned, at the keypoints' threshold (unless the
-        settings give one; the other cells count as outliers); :data:`ALIGN_PASSES` times, each pass's cells those
-        whose network coordinates the pose before explains. ``first`` itself where no pass's pose is to be trusted
+        settings give one; the other cells count as outliers); ``sel.cell_align_passes`` times, each pass's cells
+        those whose network coordinates the pose before explains. ``first`` itself where no pass's pose is to be trusted
         (fewer than :data:`MIN_ALIGNED` align, or it fails :func:`_explains`). The ``align`` stage's ms include the
         first PnP."""
         t0, camera = time.perf_counter(), self.scene.camera(name)
         gray, best, passes, kept = self._query_gray(name), None, 0, None
         pose, inliers = first.pose, first.inlier_mask_N
-        for _ in range(ALIGN_PASSES):
+        for _ in range(sel.cell_align_passes):
             r, counts = self._align_pass(name, sel, pnp, first, gray, pose, inliers)
             kept = kept or counts  # the counts of the pass whose pose is kept (the first pass's when none is)
             if r is None or not _explains(r, first, camera):

@@ -77,6 +77,9 @@ class SelectConfig:
     cell_align: bool = field(default=True, metadata={
         "help": "the network's strategies: the cells that fit a first pose found in the train views nearest it "
                 "(warped-patch correlation), their points triangulated there, then PnP again"})
+    cell_align_passes: int = field(default=1, metadata={
+        "help": "cell_align: passes, each from the pose before on the cells it explains (2: a lower error's tail "
+                "at about twice the alignment's time)"})
     xfeat_align: bool = field(default=True, metadata={
         "help": "XFeat's matches moved to where their map point's nearest observation correlates best (its patch "
                 "warped by a first pose), then PnP again"})
@@ -118,6 +121,7 @@ _SELECT_RULES: tuple[tuple[str, Any], ...] = (
     ("low score {low_score} is not a number", lambda s: _finite(s.low_score)),
     ("low band {low_band} must be a number >= 0", lambda s: _finite(s.low_band) and s.low_band >= 0),
     ("dense count {dense_count} < 1", lambda s: s.dense_count >= 1),
+    ("cell alignment passes {cell_align_passes} < 1", lambda s: s.cell_align_passes >= 1),
     ("guided threshold {guided_threshold} is not a number", lambda s: _finite(s.guided_threshold)),
     ("guided max keypoints {guided_max_kps} < 1", lambda s: s.guided_max_kps >= 1),
     ("guided radius {guided_radius} must be a number >= 0 (0: automatic)",

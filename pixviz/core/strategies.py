@@ -100,27 +100,30 @@ def _guided_label(s) -> str:
 
 def _unaligned(s) -> str:
     """" unaligned" where the strategy aligns its correspondences by patches (the cells, or XFeat's matches) and the
-    setting says not to."""
+    setting says not to; the cells' passes where more than one."""
     if TABLE[s.strategy].family in ("heatmap", "backbone"):
-        return "" if s.cell_align else " unaligned"
+        return " unaligned" if not s.cell_align else f" aligned x{s.cell_align_passes}" if s.cell_align_passes > 1 else ""
     return " unaligned" if features_of(s) == "xfeat" and not s.xfeat_align else ""
+
+
+_CELL_READS = ("cell_align", "cell_align_passes")
 
 
 _GUIDED_READS = ("guided_features", "guided_descriptors", "guided_extractor", "xfeat_height", "xfeat_align",
                  *_SIFT_READS)
 TABLE: dict[str, StrategyInfo] = {s.name: s for s in (
     StrategyInfo(PIXSELECT, "NMS maxima with score >= threshold, at most K (the method)", "heatmap",
-                 ("threshold", "nms", "max_kps", "cell_align"),
+                 ("threshold", "nms", "max_kps", *_CELL_READS),
                  lambda s: f"pixselect{_unaligned(s)} T={s.threshold} nms={s.nms} K={s.max_kps}"),
     StrategyInfo(HIGH, "top K NMS maxima with score > 0.7 (paper's set 1)", "heatmap",
-                 ("nms", "max_kps", "high_threshold", "cell_align"),
+                 ("nms", "max_kps", "high_threshold", *_CELL_READS),
                  lambda s: f"high{_unaligned(s)} >{s.high_threshold} K={s.max_kps}"),
     StrategyInfo(LOW, "K NMS-suppressed cells with scores around 0.4 (paper's set 2)", "heatmap",
-                 ("nms", "max_kps", "low_score", "low_band", "seed", "cell_align"),
+                 ("nms", "max_kps", "low_score", "low_band", "seed", *_CELL_READS),
                  lambda s: f"low{_unaligned(s)} ~{s.low_score} K={s.max_kps}"),
-    StrategyInfo(DENSE, "a uniform grid of 4800 cells (what DSAC*/ACE use)", "heatmap", ("dense_count", "cell_align"),
+    StrategyInfo(DENSE, "a uniform grid of 4800 cells (what DSAC*/ACE use)", "heatmap", ("dense_count", *_CELL_READS),
                  lambda s: f"dense{_unaligned(s)} {s.dense_count}"),
-    StrategyInfo(RANDOM, "K random cells (a control)", "heatmap", ("max_kps", "seed", "cell_align"),
+    StrategyInfo(RANDOM, "K random cells (a control)", "heatmap", ("max_kps", "seed", *_CELL_READS),
                  lambda s: f"random{_unaligned(s)} K={s.max_kps}"),
     StrategyInfo(SIFT, "SIFT matched to the map's descriptors (no network)", "classical", ("sift_extractor", *_SIFT_READS),
                  lambda s: "SIFT matched to the map"),
@@ -138,7 +141,7 @@ TABLE: dict[str, StrategyInfo] = {s.name: s for s in (
                  "matched", ("xfeat_height", "xfeat_align"),
                  lambda s: f"xfeat{_unaligned(s)} h={s.xfeat_height or 'auto'}", features="xfeat", ablation=True),
     StrategyInfo(XFEAT_REL, "NMS maxima of XFeat's own reliability map, top K (no threshold): the heatmap head's "
-                 "control", "backbone", ("nms", "max_kps", "cell_align"),
+                 "control", "backbone", ("nms", "max_kps", *_CELL_READS),
                  lambda s: f"xfeat_rel{_unaligned(s)} nms={s.nms} K={s.max_kps}"),
 )}
 STRATEGIES: tuple[str, ...] = tuple(TABLE)
