@@ -83,7 +83,7 @@ def _triangulate(train: TrainImages, views_N2: np.ndarray, uv_N22: np.ndarray) -
     ray_N22 = np.empty((len(views_N2), 2, 2))
     for v in np.unique(views_N2):
         pose, at = train.poses[int(v)], views_N2 == v
-        P_N234[at] = np.hstack([pose.R, pose.t[:, None]])
+        P_N234[at] = pose.matrix[:3]
         ray_N22[at] = train.camera(v).cam_from_img(uv_N22[at])
     X_N3 = triangulate_dlt(P_N234, ray_N22)
     x_N23 = np.einsum("nkij,nj->nki", P_N234, np.hstack([X_N3, np.ones((len(X_N3), 1))]))

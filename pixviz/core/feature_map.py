@@ -139,7 +139,7 @@ def _triangulate_again(train: patch_align.TrainImages, groups: list[np.ndarray],
         rows = image_ids_M == i
         cam = train.camera(i)
         ray_M2[rows], focal_M[rows] = cam.cam_from_img(uv_M2[rows]), cam.mean_focal_length()
-    P = {i: np.hstack([p.R, p.t[:, None]]) for i, p in train.poses.items()}
+    P = {i: p.matrix[:3] for i, p in train.poses.items()}
     out = xyz_M3.copy()
     for g in groups:
         k = g[use_M[g]]

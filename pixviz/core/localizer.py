@@ -378,7 +378,7 @@ class Localizer:
         gray, best, passes, kept = self._query_gray(name), None, 0, None
         pose, inliers = first.pose, first.inlier_mask_N
         for _ in range(sel.cell_align_passes):
-            r, counts = self._align_pass(name, sel, pnp, first, gray, pose, inliers)
+            r, counts = self._align_pass(name, sel, pnp, first, camera, gray, pose, inliers)
             kept = kept or counts  # the counts of the pass whose pose is kept (the first pass's when none is)
             if r is None or not _explains(r, first, camera):
                 break
@@ -392,14 +392,13 @@ class Localizer:
         out.diagnostics[CELL_ALIGN] = {**kept, "used": best is not None, "passes": passes}
         return out
 
-    def _align_pass(self, name: str, sel: SelectConfig, pnp: PnPConfig, first: QueryResult, gray: np.ndarray,
-                    pose, inliers_N: np.ndarray) -> tuple[QueryResult | None, dict]:
+    def _align_pass(self, name: str, sel: SelectConfig, pnp: PnPConfig, first: QueryResult, camera: pycolmap.Camera,
+                    gray: np.ndarray, pose, inliers_N: np.ndarray) -> tuple[QueryResult | None, dict]:
         """One pass of :meth:`cells_aligned` from ``pose`` on the cells ``inliers_N``: the result (None where fewer
         than :data:`MIN_ALIGNED` align) and the counts."""
         k = np.flatnonzero(inliers_N)
         k = k[np.argsort(-first.scores_N[k], kind="stable")[:MAX_ALIGNED]]
         xyz = first.xyz_N3.copy()
-        camera = self.scene.camera(name)
         xyz[k], aligned = align_cells(self.train_images, gray, camera, pose, first.uv_N2[k], first.xyz_N3[k])
         counts = {"first_inliers": first.n_inliers, "aligned": int(aligned.sum())}
         if counts["aligned"] < MIN_ALIGNED:

@@ -115,7 +115,7 @@ def diagnosis_markdown(results: dict[str, QueryResult | None], extent: float) ->
     if any(CELL_ALIGN in r.diagnostics for r in rs):
         rows.append(("cells aligned / first inliers", [
             f"{r.diagnostics[CELL_ALIGN]['aligned']} / {r.diagnostics[CELL_ALIGN]['first_inliers']}"
-            + ("" if r.diagnostics[CELL_ALIGN]["used"] else " (too few: first pose kept)")
+            + ("" if r.diagnostics[CELL_ALIGN]["used"] else " (first pose kept)")
             if CELL_ALIGN in r.diagnostics else "-" for r in rs]))
     rows.append(("ms select / PnP", [f"{r.timings.get('select', 0):.1f} / {r.timings.get('pnp', 0):.1f}" for r in rs]))
     head = "| | " + " | ".join(labels) + " |\n|---|" + "---|" * len(labels) + "\n"
