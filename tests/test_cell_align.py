@@ -108,7 +108,8 @@ def test_the_localizer_aligns_the_cells_and_keeps_the_first_pose_where_alignment
     first = loc.localize(hard, SelectConfig(cell_align=False), PnPConfig())
     kept = loc.localize(hard, SelectConfig(), PnPConfig())
     assert not kept.diagnostics[CELL_ALIGN]["used"] and kept.diagnostics[CELL_ALIGN]["aligned"] < 12
-    assert kept.t_err == first.t_err and "align" not in kept.timings
+    assert kept.t_err == first.t_err and 0 < kept.timings["align"] < kept.timings["select"]  # its time paid
+    assert kept.timings["total"] == pytest.approx(kept.timings["network"] + kept.timings["select"] + kept.timings["pnp"])
     assert label(SelectConfig(cell_align=False)).startswith("pixselect unaligned ")
     assert label(SelectConfig()).startswith("pixselect T=")
 

@@ -363,37 +363,39 @@ class Localizer:
             self._train_images = TrainImages(self.scene)
         return self._train_images
 
-    def _query_gray(self, name: str) -> np.ndarray:
-        gt = self.ground_truth(name)
+    def _query_gray(self, name: str, gt: QueryGT | None = None) -> np.ndarray:
+        gt = gt or self.ground_truth(name)
         return to_gray(gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name))
 
-    def cells_aligned(self, name: str, sel: SelectConfig, pnp: PnPConfig, first: QueryResult) -> QueryResult:
+    def cells_aligned(self, name: str, sel: SelectConfig, pnp: PnPConfig, first: QueryResult, *,
+                      gt: QueryGT | None = None) -> QueryResult:
         """``first``'s inlier cells (the :data:`MAX_ALIGNED` best-scored) found in the train views
         (:mod:`pixviz.core.cell_align`), then PnP again on those aligned, at the keypoints' threshold (unless the
         settings give one; the other cells count as outliers); ``sel.cell_align_passes`` times, each pass's cells
         those whose network coordinates the pose before explains. ``first`` itself where no pass's pose is to be trusted
-        (fewer than :data:`MIN_ALIGNED` align, or it fails :func:`_explains`). The ``align`` stage's ms include the
-        first PnP."""
+        (fewer than :data:`MIN_ALIGNED` align, or it fails :func:`_explains`). The ``align`` stage's ms (recorded
+        either way) include every PnP but the last kept. ``gt``: the query's image and what it is evaluated against
+        (default :meth:`ground_truth`; ``QueryGT(rgb_HW3=image)`` costs what a user's query does)."""
         t0, camera = time.perf_counter(), self.scene.camera(name)
-        gray, best, passes, kept = self._query_gray(name), None, 0, None
+        gt = gt or self.ground_truth(name)
+        gray, best, passes, kept = self._query_gray(name, gt), None, 0, None
         pose, inliers = first.pose, first.inlier_mask_N
         for _ in range(sel.cell_align_passes):
-            r, counts = self._align_pass(name, sel, pnp, first, camera, gray, pose, inliers)
+            r, counts = self._align_pass(name, sel, pnp, first, camera, gray, pose, inliers, gt)
             kept = kept or counts  # the counts of the pass whose pose is kept (the first pass's when none is)
             if r is None or not _explains(r, first, camera):
                 break
             best, passes, kept = r, passes + 1, counts
             pose, inliers = r.pose, _explained(r.pose, first, camera)
-        out = best or first
-        if best is not None:
-            ms = first.timings["pnp"] + (time.perf_counter() - t0) * 1e3 - out.timings["pnp"]  # (the last is pnp's)
-            out.timings.update(select=first.timings["select"] + ms, align=ms,
-                               total=first.timings["network"] + first.timings["select"] + ms + out.timings["pnp"])
+        out = best or dataclasses.replace(first, timings=dict(first.timings), diagnostics=dict(first.diagnostics))
+        ms = (time.perf_counter() - t0) * 1e3 + (first.timings["pnp"] - out.timings["pnp"] if best else 0.0)
+        out.timings.update(select=first.timings["select"] + ms, align=ms,
+                           total=first.timings["network"] + first.timings["select"] + ms + out.timings["pnp"])
         out.diagnostics[CELL_ALIGN] = {**kept, "used": best is not None, "passes": passes}
         return out
 
     def _align_pass(self, name: str, sel: SelectConfig, pnp: PnPConfig, first: QueryResult, camera: pycolmap.Camera,
-                    gray: np.ndarray, pose, inliers_N: np.ndarray) -> tuple[QueryResult | None, dict]:
+                    gray: np.ndarray, pose, inliers_N: np.ndarray, gt: QueryGT) -> tuple[QueryResult | None, dict]:
         """One pass of :meth:`cells_aligned` from ``pose`` on the cells ``inliers_N``: the result (None where fewer
         than :data:`MIN_ALIGNED` align) and the counts."""
         k = np.flatnonzero(inliers_N)
@@ -406,7 +408,7 @@ class Localizer:
         use = np.zeros(len(xyz), bool)
         use[k[aligned]] = True
         final = pnp if pnp.reproj_threshold > 0 else dataclasses.replace(pnp, reproj_threshold=KEYPOINT_PX)
-        r = solved_result(name, sel, final, camera=camera, gt=self.ground_truth(name), cells_N=first.cells_N,
+        r = solved_result(name, sel, final, camera=camera, gt=gt, cells_N=first.cells_N,
                           uv_N2=first.uv_N2, xyz_N3=xyz, scores_N=first.scores_N, use_N=use,
                           timings={"network": first.timings["network"], "select": first.timings["select"]})
         return r, counts

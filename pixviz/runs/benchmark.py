@@ -106,6 +106,7 @@ def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -
     from pixviz.core.localizer import (
         localize_prediction,  # lazy: pixviz.core.localizer costs 655 ms at import (measured)
     )
+    from pixviz.core.result import QueryGT  # lazy: with the localizer's imports
     from pixviz.core.selection import SelectConfig  # lazy: pixviz.core.selection costs 598 ms at import (measured)
     from pixviz.runs.localize_split import (
         open_localizer,  # lazy: pixviz.runs.localize_split costs 3.1 s at import (measured)
@@ -135,10 +136,11 @@ def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -
         t0 = time.perf_counter()
         from pixviz.core.inference import predict  # lazy: pixviz.core.inference costs 2.5 s at import (measured)
 
-        first = localize_prediction(predict(loc.model, scene.load_rgb(name), device=loc.device), cam, sel, pnp)
+        rgb = scene.load_rgb(name)
+        first = localize_prediction(predict(loc.model, rgb, device=loc.device), cam, sel, pnp)
         query_unaligned.append((time.perf_counter() - t0) * 1e3)
         if first.pose is not None:  # the cells found in the train views (pixviz.core.cell_align), PnP again
-            loc.cells_aligned(name, sel, pnp, first)
+            loc.cells_aligned(name, sel, pnp, first, gt=QueryGT(rgb_HW3=rgb))  # (no GT to evaluate against)
         query.append((time.perf_counter() - t0) * 1e3)
     matching = bench_matching(loc, names)
     return {
