@@ -1,5 +1,6 @@
 """The localizer on oracle predictions (exact scene coordinates), results files and evaluation."""
 
+import dataclasses
 import json
 import os
 
@@ -304,3 +305,36 @@ def test_result_rows_with_wrong_types_name_file_and_line(tmp_path, change, messa
     with pytest.raises(PixvizError, match=message) as e:
         read_results(tmp_path)
     assert e.value.line == 2 and "\n" not in str(e.value)
+
+
+@pytest.fixture(scope="module")
+def wall(tmp_path_factory):
+    from pixviz.viewer.oracle import make_wall_scene
+
+    return make_wall_scene(tmp_path_factory.mktemp("wall"))
+
+
+def test_a_localizer_keeps_each_result_by_image_and_settings(wall, monkeypatch):
+    """The demo's comparison and recording ask for the localize stage's results again: computed once, kept per
+    settings, forgotten on request; an error's failed result is not kept (the next call tries again)."""
+    from pixviz.core import localizer
+    from pixviz.viewer.oracle import OracleLocalizer
+
+    calls = []
+    real = localizer.localize_prediction
+    monkeypatch.setattr(localizer, "localize_prediction", lambda *a, **k: calls.append(a[2]) or real(*a, **k))
+    loc = OracleLocalizer(wall, noise=0.01)
+    name, sel, pnp = wall.test_names[0], SelectConfig(), PnPConfig()
+    first = loc.localize(name, sel, pnp)
+    assert first.ok and loc.localize(name, sel, pnp) is first and loc.cached(name, sel, pnp) is first
+    assert len(calls) == 1
+    other = loc.localize(name, dataclasses.replace(sel, threshold=0.3), pnp)
+    assert len(calls) == 2 and other is not first and other.select.threshold == 0.3
+    loc.forget(name, sel, pnp)
+    again = loc.localize(name, sel, pnp)
+    assert len(calls) == 3 and again is not first and again.t_err == first.t_err
+    loc.clear_caches()
+    assert loc.cached(name, sel, pnp) is None
+    monkeypatch.setattr(localizer, "localize_prediction", lambda *a, **k: 1 / 0)
+    failed = loc.localize(name, sel, pnp)
+    assert failed.status.startswith("failed: ZeroDivisionError") and loc.cached(name, sel, pnp) is None

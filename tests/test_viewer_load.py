@@ -306,7 +306,7 @@ def test_viewer_under_load_with_real_websocket_clients(app, capsys):
     second, took2 = round_of_clients(app, h, seed=100)  # the same again: what a round leaves behind must not grow
     rss2, kept2 = rss_mb(), len(buffer)
     assert kept2 == kept1, (kept1, kept2)  # the replay buffer does not pile up messages
-    assert len(app.engine._results) <= app.engine.cache_size
+    assert len(app.engine.loc._results) <= app.engine.loc._results.maxsize
     assert app.errors == []
     # the server keeps answering after everyone left: HTTP, and a new session's change is computed
     assert http_ok(app.url)

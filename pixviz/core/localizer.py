@@ -1,7 +1,8 @@
 """One image in, one result out: network outputs (cached), keypoint selection, PnP-RANSAC, errors, diagnostics.
 
 The network runs once per image; re-selection and re-running PnP with other settings reuse its outputs
-(:class:`Localizer` keeps them), which is what makes the viewer's controls live.
+(:class:`Localizer` keeps them), which is what makes the viewer's controls live. Results are kept too, by image and
+settings: the demo's comparison and recording, and the viewer's split pass, ask for the same ones again.
 """
 
 from __future__ import annotations
@@ -99,14 +100,16 @@ class Localizer:
         model: A loaded PixSelect network (see :func:`pixviz.core.checkpoint.load_checkpoint`).
         device: Torch device string.
         cache_size: How many images' network outputs to keep.
+        result_cache_size: How many results to keep (by image and settings: the demo's comparison and recording,
+            and the viewer, ask for the same ones again).
         tune_threads: On the CPU, choose the torch threads from the cores other processes leave free (every
             ``THREADS_EVERY`` forwards; see :meth:`_tune_threads`).
         feature_maps: Where the scene's XFeat map is cached (:mod:`pixviz.core.feature_map`; default
             ``$PIXVIZ_HOME/feature_maps``).
     """
 
-    def __init__(self, scene, model, *, device: str = "cpu", cache_size: int = 512, tune_threads: bool = True,
-                 feature_maps: Path | None = None) -> None:
+    def __init__(self, scene, model, *, device: str = "cpu", cache_size: int = 512, result_cache_size: int = 4096,
+                 tune_threads: bool = True, feature_maps: Path | None = None) -> None:
         self.scene = scene
         self.model = model
         self.device = device
@@ -115,6 +118,7 @@ class Localizer:
         self._sift = None
         self._sift_cache: LRUCache[tuple, dict] = LRUCache(cache_size)
         self._features: LRUCache[tuple, tuple] = LRUCache(cache_size)
+        self._results: LRUCache[tuple, QueryResult] = LRUCache(result_cache_size)
         # None: a ForwardThreads made on the first CPU forward; False: leave torch's thread count alone
         self._threads: ForwardThreads | None | bool = None if tune_threads else False
         self._candidates: dict[tuple, CandidateIndex] = {}
@@ -148,8 +152,8 @@ class Localizer:
         return self._cache.get_or_compute(name, compute)
 
     def clear_caches(self) -> None:
-        """Forget every query's network outputs, features and matches (what a benchmark starts each from)."""
-        for cache in (self._cache, self._features, self._sift_cache):
+        """Forget every query's network outputs, features, matches and results (what a benchmark starts each from)."""
+        for cache in (self._cache, self._features, self._sift_cache, self._results):
             cache.clear()
 
     def _tune_threads(self) -> None:
@@ -171,16 +175,13 @@ class Localizer:
         return self._gt[name]
 
     def localize(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
-        """Localize one image; any error inside becomes a failed result (a query never takes the run down)."""
+        """Localize one image (the result kept for these settings; treat it as read-only); any error inside becomes
+        a failed result, not kept (a query never takes the run down)."""
+        hit = self._results.get((name, sel, pnp))
+        if hit is not None:
+            return hit
         try:
-            family = TABLE[sel.strategy].family
-            if family == "classical":
-                return self._localize_sift(name, sel, pnp)
-            if family == "matched":
-                return self._localize_guided(name, sel, pnp)
-            pred = self.prediction(name)
-            r = localize_prediction(pred, self.scene.camera(name), sel, pnp, name=name, gt=self.ground_truth(name))
-            return self.cells_aligned(name, sel, pnp, r) if sel.cell_align and r.pose is not None else r
+            r = self._localize(name, sel, pnp)
         except ImageReadError as e:
             return self._failed(name, sel, pnp, f"unreadable image ({e.message})")
         except PixvizError:
@@ -188,6 +189,26 @@ class Localizer:
         except Exception as e:
             _logger.exception("query %s", name)
             return self._failed(name, sel, pnp, f"{type(e).__name__}: {e}")
+        self._results.put((name, sel, pnp), r)
+        return r
+
+    def cached(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult | None:
+        """The kept result of ``name`` under these settings, or None."""
+        return self._results.get((name, sel, pnp))
+
+    def forget(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> None:
+        """Drop the kept result (the next :meth:`localize` computes it again, on the kept network outputs)."""
+        self._results.pop((name, sel, pnp), None)
+
+    def _localize(self, name: str, sel: SelectConfig, pnp: PnPConfig) -> QueryResult:
+        family = TABLE[sel.strategy].family
+        if family == "classical":
+            return self._localize_sift(name, sel, pnp)
+        if family == "matched":
+            return self._localize_guided(name, sel, pnp)
+        pred = self.prediction(name)
+        r = localize_prediction(pred, self.scene.camera(name), sel, pnp, name=name, gt=self.ground_truth(name))
+        return self.cells_aligned(name, sel, pnp, r) if sel.cell_align and r.pose is not None else r
 
     def _failed(self, name: str, sel: SelectConfig, pnp: PnPConfig, reason: str) -> QueryResult:
         return failed_result(name, sel, pnp, reason, gt_pose=self.scene.pose(name))

@@ -51,6 +51,11 @@ class LRUCache(Generic[K, V]):
         self.put(key, value)
         return value
 
+    def pop(self, key: K, default: V | None = None) -> V | None:
+        """Remove ``key``'s entry and return it (``default`` when there is none)."""
+        with self._lock:
+            return self._data.pop(key, default)
+
     def __contains__(self, key: object) -> bool:
         with self._lock:
             return key in self._data

@@ -6,7 +6,7 @@
 - :mod:`.gui`: the GUI's handles (:class:`~pixviz.viewer.gui.ViewerGui`), built, wired and drawn into;
   :mod:`.updates`: the update queue that merges piled-up requests; :mod:`.query_view`: the selected query's update;
   :mod:`.split_view`: the split-wide pass as shown.
-- :mod:`.compute`: localization on cached network outputs, the result cache and the split-wide runner.
+- :mod:`.compute`: localization on the localizer's cached network outputs and results, and the split-wide runner.
 - :mod:`.scene3d`, :mod:`.panel2d`, :mod:`.figures`, :mod:`.diagnosis`, :mod:`.controls`, :mod:`.export`,
   :mod:`.rerun_bridge`: the parts; :mod:`.oracle`: a scene with oracle network outputs (no training needed).
 """

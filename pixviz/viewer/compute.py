@@ -1,8 +1,8 @@
-"""The viewer's computing side: localization on cached network outputs, a result cache, the split-wide runner.
+"""The viewer's computing side: localization on cached network outputs and results, the split-wide runner.
 
 Everything here runs without Viser: :class:`Engine` wraps a :class:`~pixviz.core.localizer.Localizer` (which keeps the
-network outputs per image), memoizes results per ``(query, selection, PnP)`` and turns every error into a failed
-result; :class:`SplitRunner` re-localizes the whole test split in a background thread whenever the settings
+network outputs per image and the results per ``(query, selection, PnP)``), checks the settings first and turns every
+error into a failed result; :class:`SplitRunner` re-localizes the whole test split in a background thread whenever the settings
 change, dropping stale work as soon as newer settings arrive.
 """
 
@@ -19,7 +19,6 @@ from pixviz.core.localizer import Localizer
 from pixviz.core.pnp import PnPConfig, pnp_problem
 from pixviz.core.result import QueryResult, failed_result
 from pixviz.core.selection import SelectConfig, select_problem
-from pixviz.util.lru import LRUCache
 
 _logger = logging.getLogger(__name__)
 
@@ -52,22 +51,17 @@ def failed_under(loc: Localizer, name: str, settings: Settings, reason: str) -> 
 
 
 class Engine:
-    """Thread-safe localization with memoized results.
+    """Thread-safe localization; the localizer keeps the results (:meth:`Localizer.localize`).
 
     Args:
-        localizer: Keeps the network outputs; ``localizer.model`` may be None (then only ``sift`` runs).
-        cache_size: How many results to keep.
+        localizer: Keeps the network outputs and the results; ``localizer.model`` may be None (then only ``sift``
+            runs).
     """
 
-    def __init__(self, localizer: Localizer, *, cache_size: int = 4096) -> None:
+    def __init__(self, localizer: Localizer) -> None:
         self.loc = localizer
         self.scene = localizer.scene
         self.lock = threading.RLock()
-        self._results: LRUCache[tuple, QueryResult] = LRUCache(cache_size)
-
-    @property
-    def cache_size(self) -> int:
-        return self._results.maxsize
 
     @property
     def has_network(self) -> bool:
@@ -77,16 +71,11 @@ class Engine:
         return self.loc.strategies()
 
     def cached(self, name: str, settings: Settings) -> QueryResult | None:
-        with self.lock:
-            return self._results.get((name, settings))
+        return self.loc.cached(name, settings.select, settings.pnp)
 
     def localize(self, name: str, settings: Settings) -> QueryResult:
-        """The result of ``name`` under ``settings`` (memoized); never raises."""
-        key = (name, settings)
+        """The result of ``name`` under ``settings`` (kept by the localizer); never raises."""
         with self.lock:
-            hit = self._results.get(key)
-            if hit is not None:
-                return hit
             reason = validate(settings)
             if reason is None and strategies.TABLE[settings.select.strategy].needs_network and not self.has_network:
                 reason = f"strategy {settings.select.strategy!r} needs a checkpoint (only sift runs without one)"
@@ -98,7 +87,6 @@ class Engine:
                 except Exception as e:  # noqa: BLE001 - user errors (no database) too: a failed result, not a crash
                     _logger.warning("query %s: %s", name, e)
                     res = failed_under(self.loc, name, settings, str(e) or type(e).__name__)
-            self._results.put(key, res)
             return res
 
     def prediction(self, name: str):
@@ -115,7 +103,7 @@ class Engine:
     def timed_localize(self, name: str, settings: Settings) -> tuple[QueryResult, float]:
         """Like :meth:`localize`, bypassing the result cache; returns the result and its wall time in ms."""
         with self.lock:
-            self._results.pop((name, settings), None)
+            self.loc.forget(name, settings.select, settings.pnp)
             t0 = time.perf_counter()
             r = self.localize(name, settings)
             return r, (time.perf_counter() - t0) * 1e3
