@@ -11,6 +11,7 @@ eval mode: its BatchNorm layers keep their trained statistics even while heads t
 
 from __future__ import annotations
 
+import copy
 import functools
 import hashlib
 import importlib.resources
@@ -87,6 +88,9 @@ class XFeatBackbone(nn.Module):
     def __init__(self) -> None:
         super().__init__()
         self.net = load_xfeat_model()
+        # What runs: the same network with each BatchNorm folded into its convolution, in channels-last layout;
+        # it gives the values of ``net`` to float rounding (tests/test_backbone.py) in less time (docs/mapping.md).
+        self.fast = fold_batchnorm(self.net).to(memory_format=torch.channels_last)
 
     def train(self, mode: bool = True) -> XFeatBackbone:
         """Always eval: the frozen BatchNorm statistics must not follow the heads' training batches."""
@@ -102,22 +106,44 @@ class XFeatBackbone(nn.Module):
         x = image_B3HW.float()
         if pad_h or pad_w:
             x = F.pad(x, (0, pad_w, 0, pad_h), mode="replicate")
+        x = x.contiguous(memory_format=torch.channels_last)
         if not heads:
-            gray, feats = _xfeat_trunk(self.net, x)
-            feats = feats[..., :h, :w]
+            gray, feats = _xfeat_trunk(self.fast, x)
+            feats = feats[..., :h, :w].contiguous()
             return {"feats_B64hw": feats, "desc_B64hw": F.normalize(feats, dim=1),
-                    "gray_B1HW": gray[..., :h * self.stride, :w * self.stride]}
-        feats, keypoints, reliability = self.net(x)
-        feats = feats[..., :h, :w]
+                    "gray_B1HW": gray[..., :h * self.stride, :w * self.stride].contiguous()}
+        feats, keypoints, reliability = self.fast(x)
+        feats = feats[..., :h, :w].contiguous()
         return {"feats_B64hw": feats, "desc_B64hw": F.normalize(feats, dim=1),
-                "keypoints_B65hw": keypoints[..., :h, :w], "reliability_B1hw": reliability[..., :h, :w]}
+                "keypoints_B65hw": keypoints[..., :h, :w].contiguous(),
+                "reliability_B1hw": reliability[..., :h, :w].contiguous()}
 
     def heads(self, out: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         """XFeat's two heads on the output of ``forward(..., heads=False)``: ``keypoints_B65hw`` and
         ``reliability_B1hw``, the values the full forward gives (both heads work cell by cell, so the crop
         commutes with them)."""
-        return {"keypoints_B65hw": self.net.keypoint_head(self.net._unfold2d(out["gray_B1HW"], ws=self.stride)),
-                "reliability_B1hw": self.net.heatmap_head(out["feats_B64hw"])}
+        return {"keypoints_B65hw": self.fast.keypoint_head(self.fast._unfold2d(out["gray_B1HW"], ws=self.stride)),
+                "reliability_B1hw": self.fast.heatmap_head(out["feats_B64hw"])}
+
+
+def fold_batchnorm(net: nn.Module) -> nn.Module:
+    """A frozen copy of XFeat's network with every ``BasicLayer``'s BatchNorm folded into its convolution:
+    ``gamma (conv(x) - mean) / std + beta`` is a convolution with weights ``w gamma / std`` and bias
+    ``beta - mean gamma / std`` (XFeat's BatchNorms have no gamma and beta: 1 and 0)."""
+    fast = copy.deepcopy(net)
+    for m in fast.modules():
+        if type(m).__name__ == "BasicLayer":
+            conv, bn, relu = m.layer
+            gain = (bn.weight if bn.affine else 1.0) / torch.sqrt(bn.running_var + bn.eps)
+            shift = bn.bias if bn.affine else 0.0
+            folded = nn.Conv2d(conv.in_channels, conv.out_channels, conv.kernel_size, stride=conv.stride,
+                               padding=conv.padding, dilation=conv.dilation, bias=True)
+            folded.weight.data.copy_(conv.weight * gain[:, None, None, None])
+            folded.bias.data.copy_(shift - bn.running_mean * gain)
+            m.layer = nn.Sequential(folded, relu)
+    for p in fast.parameters():
+        p.requires_grad_(False)
+    return fast.eval()
 
 
 def _xfeat_trunk(net: nn.Module, x_B3HW: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -166,4 +192,5 @@ class XFeatMaps:
         return self.size_in[1]
 
 
-__all__ = ["BACKBONES", "XFeatBackbone", "XFeatMaps", "fingerprint", "load_xfeat_model", "xfeat_weights_path"]
+__all__ = ["BACKBONES", "XFeatBackbone", "XFeatMaps", "fingerprint", "fold_batchnorm", "load_xfeat_model",
+           "xfeat_weights_path"]
