@@ -185,5 +185,6 @@ def test_a_pyramid_head_reads_the_same_coordinates_at_selected_cells_as_on_the_d
     model = PixSelectNet(conf, torch.zeros(3), 5.0).eval()
     rgb = (np.random.default_rng(0).random((96, 128, 3)) * 255).astype(np.uint8)
     lazy, dense = predict(model, rgb), predict(model, rgb, lazy=False)
-    cells = np.array([0, 7, 50, lazy.heatmap_hw.size - 1])
+    cells = np.array([50, 0, 7, 50, lazy.heatmap_hw.size - 1, 7])  # unsorted, a cell twice: each row its own cell's
     assert np.allclose(lazy.coords_at(cells), dense.coords_hw3.reshape(-1, 3)[cells], atol=1e-5)
+    assert lazy.coords_at(cells[:0]).shape == (0, 3)

@@ -159,9 +159,11 @@ def _head_at_cells(model: PixSelectNet, hidden_1Chw: torch.Tensor):
     neighbourhoods gathered for those cells only."""
 
     def coords_at(cells_N: np.ndarray) -> np.ndarray:
-        idx = torch.from_numpy(np.asarray(cells_N, dtype=np.int64)).to(hidden_1Chw.device)
+        # each distinct cell once: a cell holds several of a query's keypoints (guided's, 8 x 8 pixels a cell)
+        cells_U, back_N = np.unique(np.asarray(cells_N, dtype=np.int64), return_inverse=True)
+        idx = torch.from_numpy(cells_U).to(hidden_1Chw.device)
         with torch.inference_mode():
-            feat_ND = patches_at_cells(hidden_1Chw, idx, model.conf.head_patch, model.conf.head_dilation)
-            return model.head_coords(feat_ND).float().cpu().numpy()
+            feat_UD = patches_at_cells(hidden_1Chw, idx, model.conf.head_patch, model.conf.head_dilation)
+            return model.head_coords(feat_UD).float().cpu().numpy()[back_N.reshape(-1)]
 
     return coords_at
