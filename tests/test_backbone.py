@@ -28,7 +28,7 @@ def tiny_xfeat(**changes):
 @pytest.fixture(scope="module")
 def mapped(tiny_scene, tmp_path_factory):
     """The tiny scene mapped with the xfeat recipe, and the wheel's backbone weights before it."""
-    before = {k: v.clone() for k, v in backbones.load_xfeat_model().state_dict().items()}
+    before = {k: v.clone() for k, v in backbones.fold_batchnorm(backbones.load_xfeat_model()).state_dict().items()}
     out = tmp_path_factory.mktemp("xfeat") / "x.pt"
     train(tiny_xfeat(), tiny_scene, out)
     return out, before
@@ -58,6 +58,21 @@ def test_the_backbone_loads_from_the_wheel_with_weights_only(monkeypatch):
     for k in ("keypoints_B65hw", "reliability_B1hw"):
         assert later[k].shape == out[k].shape and torch.allclose(later[k], out[k], atol=1e-5), k
     assert len(backbones.fingerprint("xfeat")) == 16 and backbones.fingerprint("own") == ""
+
+
+def test_the_folded_backbone_gives_the_wheels_network_values():
+    """What runs (each BatchNorm folded into its convolution, channels-last) against XFeat's network as the wheel
+    builds it, on an image that needs no padding: the same features, logits and reliability to float rounding."""
+    torch.manual_seed(0)
+    image = torch.rand(1, 3, 96, 128)
+    with torch.inference_mode():
+        feats, keypoints, reliability = backbones.load_xfeat_model()(image)
+        out = backbones.XFeatBackbone()(image)
+    assert not any(type(m).__name__ == "BatchNorm2d" for m in backbones.XFeatBackbone().net.modules())
+    for ref, got in ((feats, out["feats_B64hw"]), (keypoints, out["keypoints_B65hw"]),
+                     (reliability, out["reliability_B1hw"])):
+        assert got.shape == ref.shape and got.is_contiguous()
+        assert torch.allclose(got, ref, rtol=1e-4, atol=1e-4 * float(ref.abs().max())), float((got - ref).abs().max())
 
 
 def test_mapping_keeps_the_backbone_frozen_and_lowers_both_heads_losses(mapped):

@@ -6,12 +6,12 @@ for CPUs. From one image it gives, at 1/8 resolution: a 64-d feature map (matchi
 
 The weights never enter a pixviz checkpoint: they load from the installed wheel, and a checkpoint keeps their
 :func:`fingerprint` (a changed or another version's file is refused on load). The backbone stays frozen and in
-eval mode: its BatchNorm layers keep their trained statistics even while heads train around it.
+eval mode, its BatchNorm layers folded into the convolutions before them (:func:`fold_batchnorm`): their trained
+statistics stay as they are while heads train around it.
 """
 
 from __future__ import annotations
 
-import copy
 import functools
 import hashlib
 import importlib.resources
@@ -87,13 +87,12 @@ class XFeatBackbone(nn.Module):
 
     def __init__(self) -> None:
         super().__init__()
-        self.net = load_xfeat_model()
-        # What runs: the same network with each BatchNorm folded into its convolution, in channels-last layout;
-        # it gives the values of ``net`` to float rounding (tests/test_backbone.py) in less time (docs/mapping.md).
-        self.fast = fold_batchnorm(self.net).to(memory_format=torch.channels_last)
+        # XFeat with each BatchNorm folded into its convolution, in channels-last layout: the wheel's network's
+        # values to float rounding (tests/test_backbone.py) in less time (docs/mapping.md)
+        self.net = fold_batchnorm(load_xfeat_model()).to(memory_format=torch.channels_last)
 
     def train(self, mode: bool = True) -> XFeatBackbone:
-        """Always eval: the frozen BatchNorm statistics must not follow the heads' training batches."""
+        """Always eval: nothing of the frozen network may follow the heads' training batches."""
         return super().train(False)
 
     def forward(self, image_B3HW: torch.Tensor, *, heads: bool = True) -> dict[str, torch.Tensor]:
@@ -108,11 +107,11 @@ class XFeatBackbone(nn.Module):
             x = F.pad(x, (0, pad_w, 0, pad_h), mode="replicate")
         x = x.contiguous(memory_format=torch.channels_last)
         if not heads:
-            gray, feats = _xfeat_trunk(self.fast, x)
+            gray, feats = _xfeat_trunk(self.net, x)
             feats = feats[..., :h, :w].contiguous()
             return {"feats_B64hw": feats, "desc_B64hw": F.normalize(feats, dim=1),
                     "gray_B1HW": gray[..., :h * self.stride, :w * self.stride].contiguous()}
-        feats, keypoints, reliability = self.fast(x)
+        feats, keypoints, reliability = self.net(x)
         feats = feats[..., :h, :w].contiguous()
         return {"feats_B64hw": feats, "desc_B64hw": F.normalize(feats, dim=1),
                 "keypoints_B65hw": keypoints[..., :h, :w].contiguous(),
@@ -122,16 +121,15 @@ class XFeatBackbone(nn.Module):
         """XFeat's two heads on the output of ``forward(..., heads=False)``: ``keypoints_B65hw`` and
         ``reliability_B1hw``, the values the full forward gives (both heads work cell by cell, so the crop
         commutes with them)."""
-        return {"keypoints_B65hw": self.fast.keypoint_head(self.fast._unfold2d(out["gray_B1HW"], ws=self.stride)),
-                "reliability_B1hw": self.fast.heatmap_head(out["feats_B64hw"])}
+        return {"keypoints_B65hw": self.net.keypoint_head(self.net._unfold2d(out["gray_B1HW"], ws=self.stride)),
+                "reliability_B1hw": self.net.heatmap_head(out["feats_B64hw"])}
 
 
 def fold_batchnorm(net: nn.Module) -> nn.Module:
-    """A frozen copy of XFeat's network with every ``BasicLayer``'s BatchNorm folded into its convolution:
+    """XFeat's frozen network with every ``BasicLayer``'s BatchNorm folded into its convolution (in place):
     ``gamma (conv(x) - mean) / std + beta`` is a convolution with weights ``w gamma / std`` and bias
     ``beta - mean gamma / std`` (XFeat's BatchNorms have no gamma and beta: 1 and 0)."""
-    fast = copy.deepcopy(net)
-    for m in fast.modules():
+    for m in net.modules():
         if type(m).__name__ == "BasicLayer":
             conv, bn, relu = m.layer
             gain = (bn.weight if bn.affine else 1.0) / torch.sqrt(bn.running_var + bn.eps)
@@ -141,9 +139,9 @@ def fold_batchnorm(net: nn.Module) -> nn.Module:
             folded.weight.data.copy_(conv.weight * gain[:, None, None, None])
             folded.bias.data.copy_(shift - bn.running_mean * gain)
             m.layer = nn.Sequential(folded, relu)
-    for p in fast.parameters():
+    for p in net.parameters():
         p.requires_grad_(False)
-    return fast.eval()
+    return net.eval()
 
 
 def _xfeat_trunk(net: nn.Module, x_B3HW: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
