@@ -266,7 +266,10 @@ def patches_at_cells(hidden_1Chw: torch.Tensor, cells_N: torch.Tensor, patch: in
     d = torch.arange(-r, r + 1, device=cells_N.device) * dilation
     rows = ((cells_N // w)[:, None, None] + d[None, :, None]).clamp_(0, h - 1)  # (N, patch, 1)
     cols = ((cells_N % w)[:, None, None] + d[None, None, :]).clamp_(0, w - 1)  # (N, 1, patch)
-    return hidden_1Chw[0][:, rows, cols].permute(1, 0, 2, 3).reshape(len(cells_N), C * patch * patch)
+    # gathered from the (h, w, C) view: each cell's C values contiguous, several times faster than gathering each
+    # channel's plane (the same values)
+    hwC = hidden_1Chw[0].permute(1, 2, 0)
+    return hwC[rows, cols].permute(0, 3, 1, 2).reshape(len(cells_N), C * patch * patch)
 
 
 def coord_head_macs(in_dim: int, width: int, layers: int) -> int:
