@@ -98,12 +98,17 @@ def test_diagnostics_against_gt_depth_and_classes():
     depth[:, : W // 4] = np.inf  # "sky" on the left quarter
     sem = np.ones((H, W), np.uint8)
     sem[:, : W // 4] = 0
-    gt = QueryGT(pose=POSE, depth_HW=depth, semantics_HW=sem, class_names={0: "sky", 1: "facade"})
+    # dark where every channel is: the left quarter black, the next quarter bright in one channel only
+    rgb = np.full((H, W, 3), 200, np.uint8)
+    rgb[:, : W // 4] = 10
+    rgb[:, W // 4 : W // 2] = (10, 10, 200)
+    gt = QueryGT(pose=POSE, depth_HW=depth, semantics_HW=sem, class_names={0: "sky", 1: "facade"}, rgb_HW3=rgb)
     res = localize_prediction(pred, CAM, SelectConfig(strategy="dense"), PnPConfig(), gt=gt)
     d = res.diagnostics
     assert d["median_3d_err"] < 0.02  # agrees with GT depth (read at the nearest pixel, half a pixel off)
     assert d["class_share"]["sky"] == pytest.approx(0.25, abs=0.03) and d["share_unreliable"] == d["class_share"]["sky"]
     assert d["share_no_depth"] == pytest.approx(0.25, abs=0.03)
+    assert d["share_dark_image"] == 0.25 and d["share_dark"] == pytest.approx(0.25, abs=0.03)
 
 
 def _rows():

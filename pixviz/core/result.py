@@ -141,7 +141,9 @@ def diagnose(uv_N2: np.ndarray, xyz_N3: np.ndarray, inliers_N: np.ndarray, camer
     if gt.rgb_HW3 is not None:
         h, w = gt.rgb_HW3.shape[:2]
         rows, cols = _pixel_index(uv_N2, h, w)
-        dark = gt.rgb_HW3.max(axis=2) < DARK_LEVEL
+        rgb = gt.rgb_HW3
+        # the channels' maximum pairwise: numpy's reduction over a last axis of 3 is many times slower
+        dark = np.maximum(np.maximum(rgb[..., 0], rgb[..., 1]), rgb[..., 2]) < DARK_LEVEL
         out["share_dark"] = float(dark[rows, cols].mean())
         out["share_dark_image"] = float(dark.mean())
     return out
