@@ -68,6 +68,8 @@ def test_the_folded_backbone_gives_the_wheels_network_values():
     with torch.inference_mode():
         feats, keypoints, reliability = backbones.load_xfeat_model()(image)
         out = backbones.XFeatBackbone()(image)
+        grey = backbones.XFeatBackbone()(image.mean(dim=1, keepdim=True))  # what the network passes: its grey levels
+    assert all(torch.equal(grey[k], out[k]) for k in out)
     assert not any(type(m).__name__ == "BatchNorm2d" for m in backbones.XFeatBackbone().net.modules())
     for ref, got in ((feats, out["feats_B64hw"]), (keypoints, out["keypoints_B65hw"]),
                      (reliability, out["reliability_B1hw"])):

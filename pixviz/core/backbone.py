@@ -75,7 +75,8 @@ def load_xfeat_model(path: Path | None = None) -> nn.Module:
 
 
 class XFeatBackbone(nn.Module):
-    """XFeat on RGB images in [0, 1] (``B x 3 x H x W``, any size): a dict of maps at stride 8.
+    """XFeat on RGB or grey images in [0, 1] (``B x 3 x H x W`` or ``B x 1 x H x W``, any size): a dict of maps at
+    stride 8.
 
     ``feats_B64hw`` (the fused features: what XFeat's own heads read), ``desc_B64hw`` (the same, L2-normalized:
     XFeat's descriptors), ``keypoints_B65hw`` (logits) and ``reliability_B1hw``; ``h = ceil(H / 8)``,
@@ -95,14 +96,16 @@ class XFeatBackbone(nn.Module):
         """Always eval: nothing of the frozen network may follow the heads' training batches."""
         return super().train(False)
 
-    def forward(self, image_B3HW: torch.Tensor, *, heads: bool = True) -> dict[str, torch.Tensor]:
+    def forward(self, image_BCHW: torch.Tensor, *, heads: bool = True) -> dict[str, torch.Tensor]:
         """``heads=False``: without XFeat's keypoint and reliability heads (what the pyramid's smaller copies and a
         query that may never read them need): ``feats_B64hw``, ``desc_B64hw`` and ``gray_B1HW`` (XFeat's normalized
         input, ``8h x 8w``), from which :meth:`heads` gives the rest later."""
-        H, W = image_B3HW.shape[-2:]
+        H, W = image_BCHW.shape[-2:]
         h, w = -(-H // self.stride), -(-W // self.stride)
         pad_h, pad_w = (-H) % _XFEAT_MULTIPLE, (-W) % _XFEAT_MULTIPLE
-        x = image_B3HW.float()
+        # XFeat reads grey levels, the channels' mean (its forward's first step, then the identity): taken here, on
+        # the input's own layout, as a channel mean of a channels-last tensor is slow
+        x = image_BCHW.float().mean(dim=1, keepdim=True)
         if pad_h or pad_w:
             x = F.pad(x, (0, pad_w, 0, pad_h), mode="replicate")
         x = x.contiguous(memory_format=torch.channels_last)

@@ -440,12 +440,13 @@ class PixSelectNet(nn.Module):
         s = self.conf.output_stride
         h, w = -(-H // s), -(-W // s)
         if self.backbone is not None:
-            feats = self.backbone(image_B3HW, heads=backbone_heads)
+            gray_B1HW = image_B3HW.float().mean(dim=1, keepdim=True)  # what XFeat reads: resized once, not thrice
+            feats = self.backbone(gray_B1HW, heads=backbone_heads)
             desc = feats["desc_B64hw"]
             if self.conf.head_features == "pyramid":  # XFeat on smaller copies too: more context per cell
                 maps = [desc]
                 for f in _XFEAT_PYRAMID:
-                    small = F.interpolate(image_B3HW, scale_factor=f, mode="bilinear", align_corners=False,
+                    small = F.interpolate(gray_B1HW, scale_factor=f, mode="bilinear", align_corners=False,
                                           antialias=True)
                     maps.append(F.interpolate(self.backbone(small, heads=False)["desc_B64hw"], size=desc.shape[-2:],
                                               mode="bilinear", align_corners=False))
