@@ -108,9 +108,10 @@ def detect(maps: XFeatMaps, *, top_k: int = TOP_K, threshold: float = DETECTION_
 def _max_filter(heat_HW: torch.Tensor, kernel: int) -> torch.Tensor:
     """Each pixel's maximum over the ``kernel`` x ``kernel`` window around it: the values of ``max_pool2d`` with
     -inf padding (replicating the border adds only values the window holds already), by OpenCV's dilation, which is
-    far faster than torch's pooling of one channel (docs/guided.md)."""
-    out = cv2.dilate(heat_HW.contiguous().numpy(), np.ones((kernel, kernel), np.uint8), borderType=cv2.BORDER_REPLICATE)
-    return torch.from_numpy(out)
+    far faster than torch's pooling of one channel (docs/mapping.md, "Speed without a change of result")."""
+    out = cv2.dilate(heat_HW.detach().cpu().contiguous().numpy(), np.ones((kernel, kernel), np.uint8),
+                     borderType=cv2.BORDER_REPLICATE)
+    return torch.from_numpy(out).to(heat_HW.device)
 
 
 def _peak_offsets(heat_HW: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor) -> torch.Tensor:
