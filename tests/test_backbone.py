@@ -27,7 +27,7 @@ def tiny_xfeat(**changes):
 
 @pytest.fixture(scope="module")
 def mapped(tiny_scene, tmp_path_factory):
-    """The tiny scene mapped with the xfeat recipe, and the wheel's backbone weights before it."""
+    """The tiny scene mapped with the xfeat recipe, and the wheel's backbone weights (folded) before it."""
     before = {k: v.clone() for k, v in backbones.fold_batchnorm(backbones.load_xfeat_model()).state_dict().items()}
     out = tmp_path_factory.mktemp("xfeat") / "x.pt"
     train(tiny_xfeat(), tiny_scene, out)
