@@ -16,8 +16,8 @@ from pixviz.core import feature_map
 from pixviz.core.guided import CandidateIndex, _match_candidates, _match_dense, mean_descriptors
 from pixviz.core.patch_align import AlignConfig
 from pixviz.core.pnp import PnPConfig
-from pixviz.core.selection import SelectConfig
-from pixviz.core.xfeat import NMS_KERNEL, XFeatExtractor, _max_filter, descriptors_at, detect, mutual_nearest
+from pixviz.core.selection import SelectConfig, window_max
+from pixviz.core.xfeat import NMS_KERNEL, XFeatExtractor, descriptors_at, detect, mutual_nearest
 from pixviz.data import feature_cache
 from pixviz.data.geometry import unproject
 from pixviz.data.scene import load_scene
@@ -49,8 +49,8 @@ def test_xfeat_keypoints_come_back_in_original_pixels_at_either_image_size(tiny_
 
 
 def test_the_keypoints_max_filter_equals_max_pooling_at_the_borders_and_on_ties():
-    """The NMS's window maxima (OpenCV's dilation) are torch's ``max_pool2d`` with -inf padding, value for value: on a
-    random heatmap, on one quantized to many ties, and with a peak in a corner and on an edge."""
+    """The NMS's window maxima (``window_max``, OpenCV's dilation) are torch's ``max_pool2d`` with -inf padding, value
+    for value: on a random heatmap, on one quantized to many ties, and with a peak in a corner and on an edge."""
     rng = np.random.default_rng(0)
     heat = rng.random((37, 53)).astype(np.float32) ** 4
     quantized = np.round(heat * 8) / 8
@@ -59,8 +59,8 @@ def test_the_keypoints_max_filter_equals_max_pooling_at_the_borders_and_on_ties(
     for h in (heat, quantized, edges):
         t = torch.from_numpy(h)
         ref = F.max_pool2d(t[None, None], NMS_KERNEL, stride=1, padding=NMS_KERNEL // 2)[0, 0]
-        assert torch.equal(_max_filter(t, NMS_KERNEL), ref)
-    assert _max_filter(torch.from_numpy(edges), NMS_KERNEL)[2, 2] == 1.0  # the corner's peak reaches 2 px in
+        assert torch.equal(torch.from_numpy(window_max(h, NMS_KERNEL)), ref)
+    assert window_max(edges, NMS_KERNEL)[2, 2] == 1.0  # the corner's peak reaches 2 px in
 
 
 def test_mutual_nearest_keeps_only_pairs_that_choose_each_other_above_the_threshold():

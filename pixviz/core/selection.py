@@ -20,8 +20,9 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import cv2
 import numpy as np
-from scipy.ndimage import maximum_filter, uniform_filter
+from scipy.ndimage import uniform_filter
 
 from pixviz.core.guided import AUTO_FACTOR
 from pixviz.core.strategies import (
@@ -145,13 +146,22 @@ def select_problem(conf: SelectConfig) -> str | None:
     return None
 
 
+def window_max(values_HW: np.ndarray, size: int) -> np.ndarray:
+    """Each element's maximum over the ``size`` x ``size`` window centred on it, outside the array counting as -inf
+    (float32). By OpenCV's dilation, several times faster than scipy's ``maximum_filter`` or torch's ``max_pool2d``
+    on a 640 x 480 map (docs/mapping.md, "Speed without a change of result"); replicating the border adds only
+    values the window holds already."""
+    return cv2.dilate(np.ascontiguousarray(values_HW, dtype=np.float32), np.ones((size, size), np.uint8),
+                      borderType=cv2.BORDER_REPLICATE)
+
+
 def nms_maxima(heatmap_hw: np.ndarray, radius: int) -> np.ndarray:
     """Boolean mask of local maxima: cells equal to the maximum of their (2R+1)^2 window, and above 0."""
     heat = np.nan_to_num(np.asarray(heatmap_hw, dtype=np.float32), nan=-1.0)
     if radius <= 0:
         return heat > 0
     size = 2 * radius + 1
-    window = maximum_filter(heat, size=size, mode="constant", cval=-np.inf)
+    window = window_max(heat, size)
     mask = (heat == window) & (heat > 0)
     # Plateaus (equal neighbours) would all survive: keep the first cell of each in raster order. Only maxima with
     # another maximum in their window (always of their value) can be dropped, so the loop visits those alone.

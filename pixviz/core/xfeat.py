@@ -15,7 +15,6 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -23,6 +22,7 @@ import torch.nn.functional as F
 from pixviz.core.backbone import XFEAT_STRIDE, XFeatBackbone, XFeatMaps
 from pixviz.core.inference import prepare_image
 from pixviz.core.network import get_config
+from pixviz.core.selection import window_max
 
 TOP_K = 4096
 DETECTION_THRESHOLD = 0.05
@@ -90,7 +90,7 @@ def detect(maps: XFeatMaps, *, top_k: int = TOP_K, threshold: float = DETECTION_
     t0 = time.perf_counter()
     with torch.inference_mode():
         heat_HW = keypoint_heatmap(maps)
-        peak_HW = _max_filter(heat_HW, NMS_KERNEL)
+        peak_HW = torch.from_numpy(window_max(heat_HW.cpu().numpy(), NMS_KERNEL)).to(heat_HW.device)
         ys, xs = torch.nonzero((heat_HW == peak_HW) & (heat_HW > threshold), as_tuple=True)
         idx_N2 = torch.stack([xs, ys], 1).float()
         rel_N = F.grid_sample(maps.reliability_11hw.float(), _grid(idx_N2, maps.size_in), mode="bilinear",
@@ -103,15 +103,6 @@ def detect(maps: XFeatMaps, *, top_k: int = TOP_K, threshold: float = DETECTION_
     uv_N2 = (idx_N2.numpy().astype(np.float64) + 0.5) / np.asarray(maps.scale_xy)
     desc = descriptors_at(maps, uv_N2)
     return Features(uv_N2, desc, score_N.numpy().astype(np.float64), (time.perf_counter() - t0) * 1e3)
-
-
-def _max_filter(heat_HW: torch.Tensor, kernel: int) -> torch.Tensor:
-    """Each pixel's maximum over the ``kernel`` x ``kernel`` window around it: the values of ``max_pool2d`` with
-    -inf padding (replicating the border adds only values the window holds already), by OpenCV's dilation, which is
-    far faster than torch's pooling of one channel (docs/mapping.md, "Speed without a change of result")."""
-    out = cv2.dilate(heat_HW.detach().cpu().contiguous().numpy(), np.ones((kernel, kernel), np.uint8),
-                     borderType=cv2.BORDER_REPLICATE)
-    return torch.from_numpy(out).to(heat_HW.device)
 
 
 def _peak_offsets(heat_HW: torch.Tensor, ys: torch.Tensor, xs: torch.Tensor) -> torch.Tensor:
