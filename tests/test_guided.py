@@ -91,6 +91,39 @@ def test_the_vectorized_ratio_test_equals_the_plain_one():
     assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]) and np.allclose(got[2], want[2])
 
 
+def test_the_pairs_matching_of_one_descriptor_per_point_equals_the_plain_ratio_test(monkeypatch):
+    """One descriptor per point (the default, ``mean``): every (keypoint, candidate) pair's distance at once gives
+    the plain ratio test's matches, in chunks of pairs as in one piece, whatever order the map's points come in."""
+    import pixviz.core.guided as guided_module
+
+    rng = np.random.default_rng(4)
+    n_points = 400
+    xyz = rng.uniform(-5, 5, (n_points, 3))
+    shuffled = _map(xyz, rng.uniform(0, 100, (n_points, 128)), obs_per_point=1)
+    order = rng.permutation(n_points)  # point ids out of order: a point's row is not its rank
+    shuffled = SiftMap(shuffled.descriptors_MD[order], shuffled.point_ids_M[order], shuffled.xyz_M3[order])
+    for index in (CandidateIndex(shuffled), CandidateIndex(_map(xyz, rng.uniform(0, 100, (n_points, 128))), "mean")):
+        assert index.single_descriptor
+        source = rng.integers(0, n_points, 300)
+        kept = np.arange(0, 600, 2)  # feature indices, not positions
+        desc_FD = np.zeros((600, 128), np.float32)
+        desc_FD[kept] = index.map.descriptors_MD[index.point_rows[source]] + rng.normal(0, 25, (300, 128))
+        queries = index.xyz_P3[source] + rng.normal(0, 0.4, (300, 3))
+        queries[-10:] = 50.0  # nothing near
+        cands = index.candidates(queries, 1.5)
+        assert sum(len(c) == 1 for c in cands) > 5 and sum(len(c) > 3 for c in cands) > 50
+        n_K, points = index.candidate_pairs(queries, 1.5)
+        assert n_K.tolist() == [len(c) for c in cands] and points.tolist() == [p for c in cands for p in c]
+        want = _match_one_by_one(kept, cands, desc_FD, index, 0.8)
+        got = guided_module._match_pairs(kept, n_K, points, desc_FD, index, 0.8)
+        assert len(want[0]) > 50 and set(want[0]).isdisjoint(kept[-10:])
+        assert np.array_equal(got[0], want[0]) and np.array_equal(got[1], want[1]) and np.allclose(got[2], want[2])
+        monkeypatch.setattr(guided_module, "PAIR_CHUNK", 7)  # chunk boundaries inside a keypoint's candidates
+        small = guided_module._match_pairs(kept, n_K, points, desc_FD, index, 0.8)
+        monkeypatch.undo()
+        assert all(np.array_equal(a, b) for a, b in zip(small, got))
+
+
 def test_the_k_nearest_candidates_match_as_the_plain_ratio_test_on_them():
     """``guided_candidates`` k: each keypoint's candidates are its k points nearest the predicted coordinate within
     the radius; the fixed-size matcher gives what the plain ratio test gives on exactly those."""

@@ -20,6 +20,7 @@ every SIFT keypoint (no heatmap filter, no K), ``guided_noprior`` matches the ke
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -77,10 +78,22 @@ class CandidateIndex:
         return list(self.tree.query_ball_point(np.asarray(xyz_N3, dtype=np.float64), r=float(radius),
                                                return_sorted=False))
 
+    def candidate_pairs(self, xyz_N3: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`candidates` flattened: how many each query coordinate has (N,), and their rows, grouped by query."""
+        lists = self.candidates(xyz_N3, radius)
+        n_N = np.fromiter(map(len, lists), np.int64, count=len(lists))
+        return n_N, np.fromiter(itertools.chain.from_iterable(lists), np.int64, count=int(n_N.sum()))
+
     @property
     def single_descriptor(self) -> bool:
-        """Whether each point has one descriptor (``mean``): the fixed-size matching of :func:`_match_nearest`."""
+        """Whether each point has one descriptor (``mean``): the fixed-size matching of :func:`_match_nearest`, the
+        pairs' of :func:`_match_pairs`."""
         return len(self.map.point_ids_M) == len(self.xyz_P3)
+
+    @property
+    def point_rows(self) -> np.ndarray:
+        """Per point, the row of its first observation (its descriptor's, with one per point)."""
+        return self.obs_order_M[self.obs_start_P1[:-1]]
 
     def typical_candidates(self, radius: float) -> float:
         """The median number of map points within ``radius`` of a map point (256 spread over the map; once per
@@ -243,6 +256,11 @@ def match_guided(pred: Prediction | None, uv_F2: np.ndarray, desc_FD: np.ndarray
     if k <= 0 and index.dense_pays(radius):
         q, obs, score, n_with, near_ms = _match_dense(kept, xyz_K3, desc_FD, index, radius, sel.guided_ratio)
         t2 = t1 + near_ms / 1e3  # the radius test's share, reported as the candidates' stage
+    elif k <= 0 and index.single_descriptor:
+        n_K, points = index.candidate_pairs(xyz_K3, radius)
+        n_with = int(np.count_nonzero(n_K))
+        t2 = time.perf_counter()
+        q, obs, score = _match_pairs(kept, n_K, points, desc_FD, index, sel.guided_ratio)
     elif k > 0 and index.single_descriptor:
         nn_Kk, valid_Kk = index.nearest(xyz_K3, radius, k)
         n_with = int(valid_Kk[:, 0].sum())
@@ -304,6 +322,35 @@ def _match_dense(kept: np.ndarray, xyz_K3: np.ndarray, desc_FD: np.ndarray, inde
         return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64), 0, 0.0
     return (np.concatenate(q).astype(np.int64), np.concatenate(best).astype(np.int64),
             np.concatenate(score).astype(np.float64), n_with, near_s * 1e3)
+
+
+PAIR_CHUNK = 1 << 15  # (keypoint, candidate) pairs per chunk of :func:`_match_pairs`: 16 MB a side at 128-d
+
+
+def _match_pairs(kept: np.ndarray, n_K: np.ndarray, points_P: np.ndarray, desc_FD: np.ndarray,
+                 index: CandidateIndex, ratio: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_match_candidates` for one descriptor per point: each (keypoint, candidate) pair's distance from the
+    two descriptors themselves (``n_K`` candidates per kept keypoint, their rows ``points_P`` grouped by keypoint, as
+    :meth:`CandidateIndex.candidate_pairs` gives), then the nearest and second nearest per keypoint; no loop over
+    keypoints (a few tens of candidates each: the products of :func:`_match_candidates` were mostly overhead)."""
+    if not n_K.sum():
+        return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float64)
+    rows_P = index.point_rows[points_P]
+    b_MD, a_KD = index.map.descriptors_MD, desc_FD[kept]
+    kp_P = np.repeat(np.arange(len(kept)), n_K)
+    dist_P = np.empty(len(points_P), np.float32)
+    for i in range(0, len(points_P), PAIR_CHUNK):
+        diff = a_KD[kp_P[i:i + PAIR_CHUNK]].astype(np.float32) - b_MD[rows_P[i:i + PAIR_CHUNK]]
+        dist_P[i:i + PAIR_CHUNK] = np.sqrt(np.einsum("pd,pd->p", diff, diff))
+    has = n_K > 0
+    start_H = (np.cumsum(n_K) - n_K)[has]
+    d1_H = np.minimum.reduceat(dist_P, start_H)
+    at_min = np.flatnonzero(dist_P == np.repeat(d1_H, n_K[has]))
+    best_H = at_min[np.r_[True, np.diff(kp_P[at_min]) > 0]]  # the first pair at its keypoint's minimum
+    dist_P[best_H] = np.inf
+    d2_H = np.where(n_K[has] > 1, np.minimum.reduceat(dist_P, start_H), np.inf)
+    ok, score = _ratio_test(d1_H.astype(np.float64), d2_H.astype(np.float64), ratio)
+    return kept[has][ok].astype(np.int64), rows_P[best_H][ok], score
 
 
 def _match_nearest(kept: np.ndarray, nn_Kk: np.ndarray, valid_Kk: np.ndarray, desc_FD: np.ndarray,
