@@ -46,6 +46,11 @@ def test_xfeat_keypoints_come_back_in_original_pixels_at_either_image_size(tiny_
     cos = np.einsum("nd,nd->n", f_small.desc_FD[near], f_big.desc_FD[j[near]])
     assert np.median(cos) > 0.95
     assert np.allclose(np.linalg.norm(f_small.desc_FD, axis=1), 1.0, atol=1e-3)
+    # described on demand (what guided reads: the kept rows only), the rows are those of the whole array
+    lazy = detect(extractor.maps(small), top_k=300, describe=False)
+    rows = np.array([5, 0, 77, 5, len(lazy) - 1])
+    assert np.array_equal(lazy.uv_F2, f_small.uv_F2) and lazy.desc_FD.shape == f_small.desc_FD.shape
+    assert np.array_equal(lazy.desc_FD[rows], f_small.desc_FD[rows]) and lazy.desc_FD[rows[:0]].shape == (0, 64)
 
 
 def test_the_keypoints_max_filter_equals_max_pooling_at_the_borders_and_on_ties():

@@ -270,8 +270,9 @@ class Localizer:
         return self._xfeat[height]
 
     def xfeat_features(self, name: str, sel: SelectConfig = _DEFAULT_SELECT) -> tuple[np.ndarray, np.ndarray, dict]:
-        """The query's XFeat keypoints (F, 2), descriptors (F, 64) and stage ms (``xfeat``: XFeat's own forward,
-        absent when the network's gave the maps; ``keypoints``: detection and description); once per image."""
+        """The query's XFeat keypoints (F, 2), descriptors (F, 64: a :class:`pixviz.core.xfeat.LazyDescriptors`,
+        sampled for the rows a strategy reads, in its match stage) and stage ms (``xfeat``: XFeat's own forward,
+        absent when the network's gave the maps; ``keypoints``: the detection); once per image."""
         from pixviz.core.xfeat import detect  # lazy: pixviz.core.xfeat imports the inference module
 
         height = self.xfeat_height(sel)
@@ -288,7 +289,7 @@ class Localizer:
                 t0 = time.perf_counter()
                 maps = self.xfeat_extractor(height).maps(rgb if rgb is not None else self.scene.load_rgb(name))
                 stages["xfeat"] = (time.perf_counter() - t0) * 1e3
-            f = detect(maps)
+            f = detect(maps, describe=False)  # the strategy describes the keypoints it keeps (its match stage)
             return f.uv_F2, f.desc_FD, {**stages, "keypoints": f.ms}
 
         return self._features.get_or_compute((name, "xfeat", height, from_network), extract)

@@ -36,7 +36,7 @@ class Features:
     rows), ``score_F``, and the milliseconds the detection and description took."""
 
     uv_F2: np.ndarray
-    desc_FD: np.ndarray
+    desc_FD: np.ndarray | LazyDescriptors
     score_F: np.ndarray
     ms: float = 0.0
 
@@ -83,10 +83,30 @@ def descriptors_at(maps: XFeatMaps, uv_N2: np.ndarray) -> np.ndarray:
         return F.normalize(d_1D1N[0, :, 0].T, dim=1).numpy().astype(np.float32)
 
 
+class LazyDescriptors:
+    """An image's XFeat descriptors, sampled only for the rows asked for: ``d[rows]`` is ``descriptors_at`` of those
+    keypoints, the rows of the whole array (each is sampled on its own). ``guided`` describes the keypoints its
+    heatmap keeps, a fraction of them (describing all took most of the detection's time: docs/mapping.md)."""
+
+    def __init__(self, maps: XFeatMaps, uv_F2: np.ndarray) -> None:
+        self._maps, self._uv_F2 = maps, uv_F2
+
+    def __len__(self) -> int:
+        return len(self._uv_F2)
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return len(self._uv_F2), self._maps.feats_1Dhw.shape[1]
+
+    def __getitem__(self, rows) -> np.ndarray:
+        return descriptors_at(self._maps, self._uv_F2[rows])
+
+
 def detect(maps: XFeatMaps, *, top_k: int = TOP_K, threshold: float = DETECTION_THRESHOLD,
-           subpixel: bool = True) -> Features:
+           subpixel: bool = True, describe: bool = True) -> Features:
     """XFeat's sparse features (the module doc), best first; ``subpixel``: each peak moved to the vertex of a
-    parabola through it and its two neighbours along each axis (XFeat's own are whole pixels)."""
+    parabola through it and its two neighbours along each axis (XFeat's own are whole pixels); ``describe=False``:
+    the descriptors as :class:`LazyDescriptors` (their time then the caller's)."""
     t0 = time.perf_counter()
     with torch.inference_mode():
         heat_HW = keypoint_heatmap(maps)
@@ -101,7 +121,7 @@ def detect(maps: XFeatMaps, *, top_k: int = TOP_K, threshold: float = DETECTION_
         if subpixel:
             idx_N2 = idx_N2 + _peak_offsets(heat_HW, ys[order], xs[order])
     uv_N2 = (idx_N2.numpy().astype(np.float64) + 0.5) / np.asarray(maps.scale_xy)
-    desc = descriptors_at(maps, uv_N2)
+    desc = descriptors_at(maps, uv_N2) if describe else LazyDescriptors(maps, uv_N2)
     return Features(uv_N2, desc, score_N.numpy().astype(np.float64), (time.perf_counter() - t0) * 1e3)
 
 
