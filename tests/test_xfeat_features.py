@@ -227,3 +227,27 @@ def test_xfeat_and_guided_on_xfeat_features_localize_tiny_scene_queries(tiny_sce
         good += with_prior.ok and with_prior.t_err < 0.01 * extent
     assert good >= len(scene.test_names) // 2
     assert len(list(tmp_path.glob("xfeat-*.npz"))) == 1
+
+
+def test_a_querys_stages_read_its_image_once_and_never_its_ground_truth(tiny_scene, tmp_path, monkeypatch):
+    """The features, the matching and the alignment of ``guided`` on XFeat's features read the query image, decoded
+    once, and not the ground truth (depth, semantics) that a user's query does not have (it cost the stage's time)."""
+    from pixviz.core.localizer import Localizer
+
+    from .helpers import depth_oracle
+
+    scene = load_scene(tiny_scene)
+    loc = Localizer(scene, model=None, feature_maps=tmp_path)
+    name = scene.test_names[0]
+    sel = SelectConfig(strategy="guided", guided_features="xfeat", xfeat_height=240)
+    for n in [name] + scene.train_names[:: max(1, len(scene.train_names) // 8)][:8]:
+        loc._cache.put(n, depth_oracle(scene, n, stride=8, noise=0.1, seed=0, random_heat=False))
+    loc._aligned(name, sel, PnPConfig(), loc.guided_matches(name, sel))  # the map, radius, train views: once
+    loc._features.clear()
+    loc._images.clear()
+    reads, load_rgb = [], scene.load_rgb
+    monkeypatch.setattr(scene, "load_rgb", lambda n: reads.append(n) or load_rgb(n))
+    monkeypatch.setattr(loc, "ground_truth", lambda n: pytest.fail(f"the query's stages read {n}'s ground truth"))
+    m = loc.guided_matches(name, sel)
+    uv, _ms = loc._aligned(name, sel, PnPConfig(), m)
+    assert reads == [name] and len(m.uv_N2) >= 20 and uv.shape == m.uv_N2.shape and not np.array_equal(uv, m.uv_N2)

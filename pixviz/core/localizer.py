@@ -65,6 +65,7 @@ _DEFAULT_SELECT = SelectConfig()
 THREADS_EVERY = 10
 MIN_ALIGNED = 12  # cells found in the train views, below which a query keeps its first pose
 MAX_ALIGNED = 400  # first inliers searched in the train views at most: a bounded cost (dense has thousands)
+QUERY_IMAGES = 2  # query images kept decoded: one query's stages, and the viewer's A/B pair, read each once
 
 
 def _feature_key(name: str, sel: SelectConfig) -> tuple:
@@ -115,6 +116,7 @@ class Localizer:
         self.device = device
         self._cache: LRUCache[str, Prediction] = LRUCache(cache_size)
         self._gt: dict[str, QueryGT] = {}
+        self._images: LRUCache[str, np.ndarray] = LRUCache(QUERY_IMAGES)
         self._sift = None
         self._sift_cache: LRUCache[tuple, dict] = LRUCache(cache_size)
         self._features: LRUCache[tuple, tuple] = LRUCache(cache_size)
@@ -147,13 +149,18 @@ class Localizer:
 
         def compute() -> Prediction:
             self._tune_threads()
-            return predict(self.model, self.scene.load_rgb(name), device=self.device)
+            return predict(self.model, self.query_rgb(name), device=self.device)
 
         return self._cache.get_or_compute(name, compute)
 
+    def query_rgb(self, name: str) -> np.ndarray:
+        """The query image as read: decoded once for the network, the features and the alignment (the last
+        :data:`QUERY_IMAGES` kept; never its ground truth, which a user's query does not have)."""
+        return self._images.get_or_compute(name, lambda: self.scene.load_rgb(name))
+
     def clear_caches(self) -> None:
         """Forget every query's network outputs, features, matches and results (what a benchmark starts each from)."""
-        for cache in (self._cache, self._features, self._sift_cache, self._results):
+        for cache in (self._images, self._cache, self._features, self._sift_cache, self._results):
             cache.clear()
 
     def _tune_threads(self) -> None:
@@ -170,7 +177,7 @@ class Localizer:
                 depth_HW=s.depth(name) if s.has_depth else None,
                 semantics_HW=s.semantics(name) if s.has_semantics else None,
                 class_names={c: v["name"] for c, v in s.semantic_classes.items()},
-                rgb_HW3=s.load_rgb(name),
+                rgb_HW3=self.query_rgb(name),
             )
         return self._gt[name]
 
@@ -227,8 +234,7 @@ class Localizer:
         extractor, threshold = key[-2:]
 
         def extract() -> tuple:
-            gt = self.ground_truth(name)
-            rgb = gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name)
+            rgb = self.query_rgb(name)
             pred = self.prediction(name) if threshold is not None else None  # the network first, outside the timing
             t0 = time.perf_counter()
             mask = None
@@ -285,9 +291,9 @@ class Localizer:
             if from_network:
                 maps = self.prediction(name).backbone_maps
             else:
-                rgb = self.ground_truth(name).rgb_HW3
+                rgb = self.query_rgb(name)
                 t0 = time.perf_counter()
-                maps = self.xfeat_extractor(height).maps(rgb if rgb is not None else self.scene.load_rgb(name))
+                maps = self.xfeat_extractor(height).maps(rgb)
                 stages["xfeat"] = (time.perf_counter() - t0) * 1e3
             f = detect(maps, describe=False)  # the strategy describes the keypoints it keeps (its match stage)
             return f.uv_F2, f.desc_FD, {**stages, "keypoints": f.ms}
@@ -386,8 +392,8 @@ class Localizer:
         return self._train_images
 
     def _query_gray(self, name: str, gt: QueryGT | None = None) -> np.ndarray:
-        gt = gt or self.ground_truth(name)
-        return to_gray(gt.rgb_HW3 if gt.rgb_HW3 is not None else self.scene.load_rgb(name))
+        """The query's grey levels (of ``gt``'s image when it has one), which the alignments search."""
+        return to_gray(gt.rgb_HW3 if gt is not None and gt.rgb_HW3 is not None else self.query_rgb(name))
 
     def cells_aligned(self, name: str, sel: SelectConfig, pnp: PnPConfig, first: QueryResult, *,
                       gt: QueryGT | None = None) -> QueryResult:
