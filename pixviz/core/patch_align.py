@@ -31,6 +31,11 @@ class AlignConfig:
     min_ncc: float = 0.7
 
 
+# A query's matches are aligned with 11 x 11 patches: as accurate as the map's 15 x 15 on the default scene, more
+# on templeRing and the full-HD queries, in 0.6x the time (docs/guided.md, "The query's patch size").
+QUERY_ALIGN = AlignConfig(half=5)
+
+
 def _grid(half: int) -> np.ndarray:
     r = np.arange(-half, half + 1, dtype=np.float64)
     return np.stack(np.meshgrid(r, r), -1).reshape(-1, 2)  # row-major: x fastest
@@ -202,7 +207,7 @@ class MapObservations:
     """A map's observations (a :class:`pixviz.core.sift.SiftMap` with ``image_ids_M`` and ``uv_M2``), to align a
     query's matches to: each match to its point's observation whose camera is nearest the query's first pose."""
 
-    def __init__(self, scene, fmap, conf: AlignConfig = AlignConfig(), *, train: TrainImages | None = None) -> None:
+    def __init__(self, scene, fmap, conf: AlignConfig = QUERY_ALIGN, *, train: TrainImages | None = None) -> None:
         self.conf = conf
         self.train = train or TrainImages(scene)  # (a localizer shares its own: the images are read once)
         self.usable = fmap.image_ids_M is not None and fmap.uv_M2 is not None
