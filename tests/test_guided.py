@@ -47,6 +47,10 @@ def test_candidates_are_the_points_within_the_radius_and_none_far_away():
         assert sorted(found) == sorted(want)
     assert index.candidates(queries[2:], 2.5) == [[]]  # nothing near: no candidate, no match
     assert index.candidates(np.zeros((0, 3)), 2.5) == []
+    n_N, rows = index.candidate_pairs(queries, 2.5)  # flattened, from the trees' pairs: the same points
+    assert n_N.tolist() == [len(c) for c in index.candidates(queries, 2.5)] and n_N[-1] == 0
+    assert sorted(rows[:n_N[0]]) == sorted(index.candidates(queries[:1], 2.5)[0])
+    assert [a.shape for a in index.candidate_pairs(np.zeros((0, 3)), 2.5)] == [(0,), (0,)]
     rows, owner = index.observations([4, 7])
     assert len(rows) == 6 and list(np.bincount(owner)) == [3, 3]
     assert np.allclose(index.map.xyz_M3[rows[owner == 0]], index.xyz_P3[4])
@@ -113,7 +117,9 @@ def test_the_pairs_matching_of_one_descriptor_per_point_equals_the_plain_ratio_t
         cands = index.candidates(queries, 1.5)
         assert sum(len(c) == 1 for c in cands) > 5 and sum(len(c) > 3 for c in cands) > 50
         n_K, points = index.candidate_pairs(queries, 1.5)
-        assert n_K.tolist() == [len(c) for c in cands] and points.tolist() == [p for c in cands for p in c]
+        assert n_K.tolist() == [len(c) for c in cands]
+        assert np.array_equal(np.concatenate([np.sort(points[a - n:a]) for n, a in zip(n_K, np.cumsum(n_K))]),
+                              np.concatenate([np.sort(c) for c in cands]))
         want = _match_one_by_one(kept, cands, desc_FD, index, 0.8)
         got = guided_module._match_pairs(kept, n_K, points, desc_FD, index, 0.8)
         assert len(want[0]) > 50 and set(want[0]).isdisjoint(kept[-10:])

@@ -20,7 +20,6 @@ every SIFT keypoint (no heatmap filter, no K), ``guided_noprior`` matches the ke
 
 from __future__ import annotations
 
-import itertools
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -79,10 +78,14 @@ class CandidateIndex:
                                                return_sorted=False))
 
     def candidate_pairs(self, xyz_N3: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`candidates` flattened: how many each query coordinate has (N,), and their rows, grouped by query."""
-        lists = self.candidates(xyz_N3, radius)
-        n_N = np.fromiter(map(len, lists), np.int64, count=len(lists))
-        return n_N, np.fromiter(itertools.chain.from_iterable(lists), np.int64, count=int(n_N.sum()))
+        """:meth:`candidates` flattened: how many each query coordinate has (N,), and their rows, grouped by query
+        (in no order within a query). From the two trees' pairs as arrays: the lists of Python ints took 3x longer."""
+        xyz = np.asarray(xyz_N3, dtype=np.float64).reshape(-1, 3)
+        if not len(xyz) or not len(self.xyz_P3):
+            return np.zeros(len(xyz), np.int64), np.zeros(0, np.int64)
+        pairs = cKDTree(xyz).sparse_distance_matrix(self.tree, float(radius), output_type="ndarray")
+        by_query = np.argsort(pairs["i"], kind="stable")
+        return np.bincount(pairs["i"], minlength=len(xyz)).astype(np.int64), pairs["j"][by_query].astype(np.int64)
 
     @property
     def single_descriptor(self) -> bool:
