@@ -370,14 +370,21 @@ def test_a_tiny_scene_query_localizes_with_guided_where_sift_does(oracle_localiz
     assert both >= len(loc.scene.test_names) // 2
 
 
-def test_compare_lists_guided_and_its_ablations_with_stage_timings(oracle_localizer, tmp_path):
+def test_compare_lists_guided_and_its_ablations_with_stage_timings(oracle_localizer, tmp_path, monkeypatch):
+    from pixviz.core.patch_align import TrainImages
+    from pixviz.core.strategies import PIXSELECT
     from pixviz.runs.comparison import run_compare
     from pixviz.runs.localize_split import LocalizeConfig
 
     ckpt = tmp_path / "none.pt"
     ckpt.write_bytes(b"")
+    loads = []  # the train views are read before the timings only where a set searches them (its alignment)
+    monkeypatch.setattr(TrainImages, "load_all", lambda self, desc="": loads.append(desc))
     sets = ["guided", "guided_noheat", "guided_noprior", "sift"]
     table = run_compare(oracle_localizer, LocalizeConfig(), ckpt, sets=sets, out=tmp_path / "cmp")
+    assert loads == []  # SIFT's features: no alignment
+    run_compare(oracle_localizer, LocalizeConfig(), ckpt, sets=["sift", PIXSELECT])  # the cells aligned
+    assert loads == ["compare: train views"]
     assert list(table["strategies"]) == sets
     for name in sets:
         assert (tmp_path / "cmp" / name / "results.jsonl").is_file()

@@ -61,7 +61,7 @@ def test_sift_localizes_test_images(temple12):
 def test_query_without_matches_is_failed_result(temple12):
     loc = Localizer(temple12, model=None)
     name = temple12.test_names[0]
-    loc._gt[name] = dataclasses.replace(loc.ground_truth(name), rgb_HW3=np.full((480, 640, 3), 128, np.uint8))
+    loc._images.put(name, np.full((480, 640, 3), 128, np.uint8))  # the query image, blank
     r = loc.localize(name, SIFT, PnPConfig())
     assert r.status == "failed: too few matches" and r.pose is None and r.t_err == float("inf")
 

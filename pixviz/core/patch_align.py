@@ -20,6 +20,7 @@ import numpy as np
 import pycolmap
 
 from pixviz.data.geometry import Pose
+from pixviz.util import progress
 
 
 @dataclass(frozen=True)
@@ -201,6 +202,12 @@ class TrainImages:
         if i not in self._u8:
             self._u8[i] = _gray_u8(self.scene.load_rgb(self.names[i]))
         return self._u8[i]
+
+    def load_all(self, desc: str = "train views") -> None:
+        """Read every view now: before timed queries (a relocalizer serving queries holds its map's images), so that
+        none pays for the first reads of the views it searches."""
+        for i in progress.bar(self.names, desc=desc, unit="img"):
+            self.gray(i)
 
 
 class MapObservations:

@@ -98,12 +98,20 @@ def _guided_label(s) -> str:
            f"r={s.guided_radius or 'auto'} ratio={s.guided_ratio}"
 
 
+def aligns(s) -> bool:
+    """Whether the strategy (a SelectConfig) aligns its correspondences by patches searched in the train views (the
+    cells, or XFeat's matches): what reads the train images."""
+    if TABLE[s.strategy].family in ("heatmap", "backbone"):
+        return s.cell_align
+    return features_of(s) == "xfeat" and s.xfeat_align
+
+
 def _unaligned(s) -> str:
     """" unaligned" where the strategy aligns its correspondences by patches (the cells, or XFeat's matches) and the
     setting says not to; the cells' passes where more than one."""
     if TABLE[s.strategy].family in ("heatmap", "backbone"):
-        return " unaligned" if not s.cell_align else f" aligned x{s.cell_align_passes}" if s.cell_align_passes > 1 else ""
-    return " unaligned" if features_of(s) == "xfeat" and not s.xfeat_align else ""
+        return " unaligned" if not aligns(s) else f" aligned x{s.cell_align_passes}" if s.cell_align_passes > 1 else ""
+    return " unaligned" if features_of(s) == "xfeat" and not aligns(s) else ""
 
 
 _CELL_READS = ("cell_align", "cell_align_passes")

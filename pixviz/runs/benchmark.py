@@ -117,8 +117,7 @@ def bench_localize(scene_dir: Path, ckpt: Path, device: str, max_queries: int) -
     names = scene.test_names[:max_queries]
     sel, pnp = SelectConfig(), PnPConfig()
     loc.prediction(names[0])  # warm-up
-    for i in progress.bar(loc.train_images.names, desc="bench: train views", unit="img"):
-        loc.train_images.gray(i)  # read before timing: a relocalizer serving queries holds its map's images
+    loc.train_images.load_all(desc="bench: train views")  # before the timings (and the matching's alignment)
     loc._cache.clear()
     total, reselect, network, dense_pnp, sel_pnp, query, query_unaligned = [], [], [], [], [], [], []
     for name in progress.bar(names, desc="bench: localize", unit="img"):

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from pixviz.core.strategies import DENSE, HIGH, LOW, PIXSELECT, SIFT, TABLE, of_family
+from pixviz.core.strategies import DENSE, HIGH, LOW, PIXSELECT, SIFT, TABLE, aligns, of_family
 from pixviz.data.scene import load_scene
 from pixviz.runs.localize_split import LocalizeConfig, localize_all, open_localizer, result_rows
 from pixviz.runs.metrics import summarize
@@ -67,6 +67,8 @@ def run_compare(loc, conf: LocalizeConfig, ckpt: Path, *, sets: list[str] | None
     sets = sets or [s for s in loc.strategies() if not TABLE[s].ablation]  # ablations: by name only
     table: dict[str, Any] = {}
     t_err: dict[str, np.ndarray] = {}
+    if any(aligns(dataclasses.replace(conf.select, strategy=name)) for name in sets):
+        loc.train_images.load_all(desc="compare: train views")  # not read inside the first aligning set's timings
     for name in sets:
         sel = dataclasses.replace(conf.select, strategy=name)
         results = localize_all(loc, scene.test_names, sel, conf.pnp, desc=f"compare: {name}")
