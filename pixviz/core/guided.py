@@ -79,7 +79,7 @@ class CandidateIndex:
 
     def candidate_pairs(self, xyz_N3: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`candidates` flattened: how many each query coordinate has (N,), and their rows, grouped by query
-        (in no order within a query). From the two trees' pairs as arrays: the lists of Python ints took 3x longer."""
+        (in no order within a query); from the two trees' pairs as arrays, with no Python object per candidate."""
         xyz = np.asarray(xyz_N3, dtype=np.float64).reshape(-1, 3)
         if not len(xyz) or not len(self.xyz_P3):
             return np.zeros(len(xyz), np.int64), np.zeros(0, np.int64)
