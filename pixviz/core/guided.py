@@ -61,6 +61,7 @@ class CandidateIndex:
         self.xyz_P3 = sift_map.xyz_M3[first]
         self.obs_order_M = np.argsort(point_M, kind="stable")  # observations grouped by point
         self.obs_start_P1 = np.searchsorted(point_M[self.obs_order_M], np.arange(len(ids) + 1))
+        self.point_rows = self.obs_order_M[self.obs_start_P1[:-1]]  # per point, its first observation's row
         self.tree = cKDTree(self.xyz_P3)
         # for the dense matching (:func:`_match_dense`): the points centred, in float32 (squared distances then
         # off by ~1e-4 of the radius's square at the default scene's 50 m from its centre)
@@ -92,11 +93,6 @@ class CandidateIndex:
         """Whether each point has one descriptor (``mean``): the fixed-size matching of :func:`_match_nearest`, the
         pairs' of :func:`_match_pairs`."""
         return len(self.map.point_ids_M) == len(self.xyz_P3)
-
-    @property
-    def point_rows(self) -> np.ndarray:
-        """Per point, the row of its first observation (its descriptor's, with one per point)."""
-        return self.obs_order_M[self.obs_start_P1[:-1]]
 
     def typical_candidates(self, radius: float) -> float:
         """The median number of map points within ``radius`` of a map point (256 spread over the map; once per

@@ -33,7 +33,8 @@ DEFAULT_HEIGHT = get_config("xfeat").input_height  # the xfeat network's: its fo
 @dataclass
 class Features:
     """Sparse features of one image: ``uv_F2`` (original pixels, COLMAP convention), ``desc_FD`` (float32, unit
-    rows), ``score_F``, and the milliseconds the detection and description took."""
+    rows; a :class:`LazyDescriptors` from ``detect(..., describe=False)``), ``score_F``, and the milliseconds the
+    detection took (and the description, unless lazy)."""
 
     uv_F2: np.ndarray
     desc_FD: np.ndarray | LazyDescriptors
