@@ -3,6 +3,7 @@
 import dataclasses
 import json
 import os
+import re
 
 import numpy as np
 import pycolmap
@@ -149,6 +150,27 @@ def test_compare_table_names_where_keypoints_fall():
                 median_3d_err=0.25)
     assert "bad-class" in sem[1] and "kp 3D err" in sem[1]
     assert sem[3].split()[-2:] == ["0.25", "5.0%"] and "30.0%" in sem[-1]
+
+
+def test_compare_table_gives_each_query_time_and_its_share_of_sifts():
+    from pixviz.runs.comparison import format_table
+
+    def summary(total_ms):
+        rows = [{**r, "timings": {**r["timings"], "total": t}} for r, t in zip(_rows(), total_ms)]
+        return {**summarize(rows), "median_pnp_ms": 2.0}
+
+    def cells(text):  # the columns are two spaces apart; a header's names have one inside
+        return [re.split(r"\s{2,}", line.strip()) for line in text.splitlines()[1:]]
+
+    header, _, sift, guided = cells(format_table({"scene": "s", "n_test": 3, "strategies": {
+        "sift": summary([400.0, 420.0, 500.0]), "guided": summary([80.0, 84.0, 90.0])}}))
+    col = header.index("ms/query")
+    assert header[col + 1] == "of sift"
+    assert sift[col:col + 2] == ["420", "1.00x"]  # the median query, not the mean
+    assert guided[col:col + 2] == ["84", "0.20x"]
+    header, _, alone = cells(format_table({"scene": "s", "n_test": 3, "strategies": {
+        "guided": summary([80.0, 84.0, 90.0])}}))
+    assert "of sift" not in header and alone[header.index("ms/query")] == "84"  # without sift, the time alone
 
 
 def test_paired_claim_tells_a_real_ordering_from_noise():

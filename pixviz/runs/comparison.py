@@ -95,8 +95,13 @@ def format_table(result: dict[str, Any]) -> str:
     dark = "median_share_dark" in first and "median_share_unreliable" not in first
     share_key, share_col = ("median_share_dark", "dark kps") if dark else ("median_share_unreliable", "bad-class kps")
     err3d = "median_3d_err" in first
+    # a query's time (the median of its stages' sum), and its share of `sift`'s: each set ran in turn, so a
+    # machine that drifts moves the share (`pixviz bench` interleaves the matching strategies per query)
+    ms = {name: s.get("median_ms", {}).get("total") for name, s in strategies.items()}
+    base = ms.get(SIFT)
     header = ["strategy", "median t", "median R", *first["recall"].keys(), *(["t/extent", "1pct_5deg"] if rel else []),
-              "kps", "inl.ratio", "PnP ms", *(["kp 3D err"] if err3d else []), share_col]
+              "kps", "inl.ratio", "PnP ms", "ms/query", *(["of sift"] if base else []),
+              *(["kp 3D err"] if err3d else []), share_col]
     lines = []
     for name, s in strategies.items():
         t = s["median_t_err"]
@@ -105,7 +110,10 @@ def format_table(result: dict[str, Any]) -> str:
         if rel:
             row += [f"{s['median_t_err_pct_extent']:.2f}%", f"{100 * s['recall_relative']['1pct_5deg']:.0f}%"]
         share = s.get(share_key)
-        row += [f"{s['median_n_keypoints']:.0f}", f"{s['median_inlier_ratio']:.2f}", f"{s['median_pnp_ms']:.2f}"]
+        row += [f"{s['median_n_keypoints']:.0f}", f"{s['median_inlier_ratio']:.2f}", f"{s['median_pnp_ms']:.2f}",
+                "-" if ms[name] is None else f"{ms[name]:.0f}"]
+        if base:
+            row.append("-" if ms[name] is None else f"{ms[name] / base:.2f}x")
         if err3d:
             row.append("-" if s.get("median_3d_err") is None else f"{s['median_3d_err']:.3g}")
         row.append("-" if share is None else f"{100 * share:.1f}%")
