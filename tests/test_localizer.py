@@ -266,6 +266,26 @@ def test_cli_compare_json_has_a_row_per_strategy_and_the_paired_claims(tiny_scen
     assert "pixselect vs dense: median t" in table and "high vs low" not in table  # only the pairs compared
 
 
+def test_compare_runs_each_query_through_every_set_before_the_next(tiny_scene, tiny_ckpt, monkeypatch):
+    """So that a machine whose speed drifts moves every set's times alike (their shares of `sift`'s time)."""
+    from pixviz.core.localizer import Localizer
+    from pixviz.data.scene import load_scene
+    from pixviz.runs import comparison
+    from pixviz.runs.localize_split import LocalizeConfig
+
+    calls, localize = [], Localizer.localize
+
+    def recorded(self, name, sel, pnp):
+        calls.append((name, sel.strategy))
+        return localize(self, name, sel, pnp)
+
+    monkeypatch.setattr(Localizer, "localize", recorded)
+    out = comparison.main(LocalizeConfig(device="cpu"), tiny_scene, tiny_ckpt, sets=["pixselect", "dense"])
+    names = load_scene(tiny_scene).test_names
+    assert calls == [(n, s) for n in names for s in ("pixselect", "dense")]
+    assert [out["strategies"][s]["n_queries"] for s in ("pixselect", "dense")] == [len(names)] * 2
+
+
 def test_cpu_forwards_follow_the_cores_other_processes_leave(tiny_scene, monkeypatch):
     """Beside a busy core, two torch threads ran the default network 2.6x slower than one (README, the demo's
     table): the localizer re-chooses the thread count from the ThreadTuner every THREADS_EVERY forwards."""

@@ -1,7 +1,7 @@
 """``pixviz compare``: the paper's comparisons on one scene, one row per selection strategy.
 
 The network runs once per test image; every strategy reuses the same outputs, so the rows differ only in
-which correspondences go to PnP.
+which correspondences go to PnP. Each query goes through every strategy before the next (the times side by side).
 """
 
 from __future__ import annotations
@@ -14,9 +14,10 @@ import numpy as np
 
 from pixviz.core.strategies import DENSE, HIGH, LOW, PIXSELECT, SIFT, TABLE, aligns, of_family
 from pixviz.data.scene import load_scene
-from pixviz.runs.localize_split import LocalizeConfig, localize_all, open_localizer, result_rows
+from pixviz.runs.localize_split import LocalizeConfig, open_localizer, result_rows
 from pixviz.runs.metrics import summarize
 from pixviz.runs.results import write_results
+from pixviz.util import progress
 
 DEFAULT_SETS = ",".join(of_family("heatmap")) + "[," + ",".join(
     n for n in of_family("classical", "matched") if not TABLE[n].ablation) + " when the scene has a mapping database][," + ",".join(
@@ -69,9 +70,8 @@ def run_compare(loc, conf: LocalizeConfig, ckpt: Path, *, sets: list[str] | None
     t_err: dict[str, np.ndarray] = {}
     if any(aligns(dataclasses.replace(conf.select, strategy=name)) for name in sets):
         loc.train_images.load_all(desc="compare: train views")  # not read inside the first aligning set's timings
-    for name in sets:
-        sel = dataclasses.replace(conf.select, strategy=name)
-        results = localize_all(loc, scene.test_names, sel, conf.pnp, desc=f"compare: {name}")
+    by_set = _localize_interleaved(loc, scene.test_names, sets, conf)
+    for name, results in by_set.items():
         rows = result_rows(results, scene)
         if out is not None:
             write_results(Path(out) / name, rows)
@@ -87,6 +87,19 @@ def run_compare(loc, conf: LocalizeConfig, ckpt: Path, *, sets: list[str] | None
             "memory": memory}
 
 
+def _localize_interleaved(loc, names: list[str], sets: list[str], conf: LocalizeConfig) -> dict[str, list]:
+    """Each query through every set in turn (the network's outputs computed once, by the first set that needs
+    them): a machine whose speed drifts (1.5x within minutes on the 2-core machine) moves every set's times alike,
+    as in `pixviz bench`."""
+    sels = {name: dataclasses.replace(conf.select, strategy=name) for name in sets}
+    out: dict[str, list] = {name: [] for name in sets}
+    with progress.bar(names, desc=f"compare: {', '.join(sets)}", unit="img") as bar:
+        for q in bar:
+            for name, sel in sels.items():
+                out[name].append(loc.localize(q, sel, conf.pnp))
+    return out
+
+
 def format_table(result: dict[str, Any]) -> str:
     strategies = result["strategies"]
     first = next(iter(strategies.values()))
@@ -95,8 +108,7 @@ def format_table(result: dict[str, Any]) -> str:
     dark = "median_share_dark" in first and "median_share_unreliable" not in first
     share_key, share_col = ("median_share_dark", "dark kps") if dark else ("median_share_unreliable", "bad-class kps")
     err3d = "median_3d_err" in first
-    # a query's time (the median of its stages' sum), and its share of `sift`'s: each set ran in turn, so a
-    # machine that drifts moves the share (`pixviz bench` interleaves the matching strategies per query)
+    # a query's time (the median of its stages' sum) and its share of `sift`'s (the sets ran interleaved per query)
     ms = {name: s.get("median_ms", {}).get("total") for name, s in strategies.items()}
     base = ms.get(SIFT)
     header = ["strategy", "median t", "median R", *first["recall"].keys(), *(["t/extent", "1pct_5deg"] if rel else []),
