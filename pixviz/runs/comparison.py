@@ -97,6 +97,7 @@ def _localize_interleaved(loc, names: list[str], sets: list[str], conf: Localize
         for q in bar:
             for name, sel in sels.items():
                 out[name].append(loc.localize(q, sel, conf.pnp))
+            bar.set_postfix_str(" ".join(f"{name} t={out[name][-1].t_err:.3g}" for name in sels))
     return out
 
 
