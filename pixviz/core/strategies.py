@@ -111,7 +111,7 @@ def _unaligned(s) -> str:
     setting says not to; the cells' passes where more than one."""
     if TABLE[s.strategy].family in ("heatmap", "backbone"):
         return " unaligned" if not aligns(s) else f" aligned x{s.cell_align_passes}" if s.cell_align_passes > 1 else ""
-    return " unaligned" if features_of(s) == "xfeat" and not aligns(s) else ""
+    return " unaligned" if features_of(s) == "xfeat" and not s.xfeat_align else ""
 
 
 _CELL_READS = ("cell_align", "cell_align_passes")
